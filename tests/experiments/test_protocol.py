@@ -72,3 +72,19 @@ def test_a_seed_depends_only_on_its_task() -> None:
     assert a.model == b.model and a.tuned == b.tuned and a.leakage == b.leakage
     np.testing.assert_array_equal(a.streams["expert"]["force"].truth, b.streams["expert"]["force"].truth)
     assert a.leakage["streamed"]["expert"]["fingerprint"] != other.leakage["streamed"]["expert"]["fingerprint"]
+
+
+def test_handshake_fixes_only_the_first_tick() -> None:
+    from telesurg.channel import ChannelConfig, Corruption, impair
+    from telesurg.experiments._protocol import with_handshake
+
+    truth = np.cumsum(np.full((500, 3), 0.1), axis=0)
+    cfg = ChannelConfig(loss=BernoulliLoss(0.3), corruption=Corruption(0.5, "bitflip"))
+    for seed in range(20):
+        imp = impair(truth, cfg, np.random.default_rng(seed))
+        h = with_handshake(imp, truth)
+        np.testing.assert_array_equal(h.received[0], truth[0])
+        assert h.arrived[0] and not h.corrupted[0] and h.seq_at_tick[0] == 0
+        np.testing.assert_array_equal(h.received[1:], imp.received[1:])
+        np.testing.assert_array_equal(h.arrived[1:], imp.arrived[1:])
+        assert h.stats == imp.stats

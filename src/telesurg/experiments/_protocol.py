@@ -26,7 +26,8 @@ For every seed ``r``:
    every predictor; all predictors of a cell see the *same* impaired stream
    (paired comparison), and all cells of a seed share one channel random
    stream (common random numbers: the packets lost at 10 % are a subset of
-   those lost at 20 %).
+   those lost at 20 %).  Tick 0 is the session's handshake: every predictor
+   starts from the true first sample (:func:`with_handshake`).
 
 Randomness scheme
 -----------------
@@ -61,13 +62,22 @@ import functools
 import math
 import re
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
 from threadpoolctl import threadpool_limits
 
-from telesurg.channel import BernoulliLoss, ChannelConfig, Corruption, Delay, GilbertElliottLoss, Outage, impair
+from telesurg.channel import (
+    BernoulliLoss,
+    ChannelConfig,
+    Corruption,
+    Delay,
+    GilbertElliottLoss,
+    ImpairedStream,
+    Outage,
+    impair,
+)
 from telesurg.data import Demonstration, DemoSet
 from telesurg.errors import ConfigError, DataError
 from telesurg.experiments import _metrics as metrics
@@ -100,6 +110,7 @@ __all__ = [
     "parse_loss_model",
     "prepare_seed",
     "run_cells",
+    "with_handshake",
 ]
 
 #: Every predictor, in table order.
@@ -122,20 +133,24 @@ BATCH_MIN_CELLS = 8
 
 #: Tuning grids per stream kind.  cv ``q``: white-noise acceleration density
 #: (units²/s³); ca ``q``: white-noise jerk density (units²/s⁵); ``r``: measurement
-#: variance (units²); ``gate``: innovation gate in standard deviations.
+#: variance (units²); ``gate``: innovation gate in standard deviations.  The gate
+#: stops at 20 σ: on the training streams 40-80 σ scores about as well (the
+#: objective is flat there), but such a gate lets 10-50 N corruption through,
+#: and in exploratory runs the filter so tuned diverged on held-out streams
+#: (RMS of 10²-10³ N after a corrupted sample kicked its velocity before a gap).
 GRIDS: dict[str, dict[str, dict[str, dict[str, list[Any]]]]] = {
     "full": {
         "position": {
             "linear": {"horizon_s": [None, 0.002, 0.005, 0.02, 0.1]},
             "ekf": {"q": [1e1, 1e3, 1e5, 1e7], "r": [1e-4, 1e-2, 1.0, 1e2]},
             "ekf_ca": {"q": [1e3, 1e5, 1e7, 1e9], "r": [1e-4, 1e-2, 1.0, 1e2]},
-            "ekf_gated": {"q": [1e4, 1e5, 1e6, 1e7], "r": [1e-4, 1e-3, 1e-2], "gate": [3.0, 5.0, 10.0, 20.0, 40.0]},
+            "ekf_gated": {"q": [1e4, 1e5, 1e6, 1e7], "r": [1e-4, 1e-3, 1e-2], "gate": [3.0, 5.0, 10.0, 20.0]},
         },
         "force": {
             "linear": {"horizon_s": [None, 0.002, 0.005, 0.02, 0.1]},
             "ekf": {"q": [1e1, 1e3, 1e5, 1e7], "r": [1e-3, 1e-1, 1e1, 1e3]},
             "ekf_ca": {"q": [1e3, 1e5, 1e7, 1e9], "r": [1e-3, 1e-1, 1e1, 1e3]},
-            "ekf_gated": {"q": [1e4, 1e5, 1e6, 1e7], "r": [1e-3, 1e-2, 1e-1], "gate": [3.0, 5.0, 10.0, 20.0, 40.0],
+            "ekf_gated": {"q": [1e4, 1e5, 1e6, 1e7], "r": [1e-3, 1e-2, 1e-1], "gate": [3.0, 5.0, 10.0, 20.0],
                           "n_confirm": [2, 3]},
         },
     },
@@ -322,6 +337,34 @@ def _rng(base_seed: int, *key: int) -> np.random.Generator:
     return np.random.Generator(np.random.PCG64(np.random.SeedSequence(base_seed, spawn_key=key)))
 
 
+def with_handshake(imp: ImpairedStream, truth: np.ndarray) -> ImpairedStream:
+    """The impaired stream with tick 0 carrying the true first sample (the handshake).
+
+    Both ends agree on the start value when the session opens, so every
+    predictor starts from the truth (``run_stream``'s default start value is
+    the first usable received value): a corrupted first packet would otherwise
+    be rendered until a filter's jump recovery re-acquires the stream, an
+    artefact of the start-up and not of the channel.  The channel counts
+    (``stats``) are left as drawn.
+    """
+    received = imp.received.copy()
+    received[0] = truth[0]
+    arrived = imp.arrived.copy()
+    arrived[0] = True
+    corrupted = imp.corrupted.copy()
+    corrupted[0] = False
+    seq = imp.seq_at_tick.copy()
+    seq[0] = 0
+    return replace(imp, received=received, arrived=arrived, corrupted=corrupted, seq_at_tick=seq)
+
+
+def _impair_with_handshake(config: ChannelConfig) -> Any:
+    def impair_fn(stream: np.ndarray, rng: np.random.Generator) -> ImpairedStream:
+        return with_handshake(impair(stream, config, rng), stream)
+
+    return impair_fn
+
+
 # ------------------------------------------------------------------ phase 1: prepare a seed
 
 
@@ -469,7 +512,8 @@ def _tune_all(pr: Protocol, r: int, train: DemoSet) -> dict[str, dict[str, dict[
                 if all(len(v) == 1 for v in grid.values()):
                     out[kind][mode][name] = {"params": {k: v[0] for k, v in grid.items()}, "rms": None}
                     continue
-                res = tune(_factory(name), truths, config, grid, _rng(pr.base_seed, r, 2, ki, mi), max_lanes=2048)
+                res = tune(_factory(name), truths, _impair_with_handshake(config), grid,
+                           _rng(pr.base_seed, r, 2, ki, mi), period_s=period, max_lanes=2048)
                 out[kind][mode][name] = {"params": dict(res.params), "rms": res.score}
     return out
 
@@ -557,8 +601,8 @@ def _run_cells(task: CellsTask) -> CellsOutput:
         lm, ms = parse_loss_model(cell.loss_model)
         span = max(0.0, (n - s.contact) * s.period_s - (ms / 1e3 if lm == "outage" else 0.0))
         start = s.contact * s.period_s + u_outage * span
-        imps.append(impair(s.truth, cell.channel(task.kind, start, s.period_s),
-                           _rng(pr.base_seed, task.replicate, 3, oi, ki)))
+        rng = _rng(pr.base_seed, task.replicate, 3, oi, ki)
+        imps.append(with_handshake(impair(s.truth, cell.channel(task.kind, start, s.period_s), rng), s.truth))
     seconds["impair"] = time.perf_counter() - t0
 
     recs: dict[str, list[np.ndarray]] = {}

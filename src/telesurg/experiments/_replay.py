@@ -22,7 +22,7 @@ import numpy as np
 
 from telesurg.data import DemoSet
 from telesurg.errors import ConfigError
-from telesurg.experiments._protocol import PREDICTORS, Cell, build_predictor
+from telesurg.experiments._protocol import PREDICTORS, Cell, build_predictor, with_handshake
 from telesurg.experiments._streams import STREAM_KINDS, streams_from_demo
 from telesurg.model import ExpertModel
 from telesurg.predict import run_stream
@@ -131,7 +131,7 @@ def replay(
             config = cell.channel(kind, 0.0, s.period_s)
             channels[kind] = config.to_dict()
             rng = np.random.Generator(np.random.PCG64(np.random.SeedSequence(seed, spawn_key=(i, ki))))
-            imp = impair(s.truth, config, rng)
+            imp = with_handshake(impair(s.truth, config, rng), s.truth)
             st = imp.stats
             counts[kind]["sent"] += st.sent
             counts[kind]["lost"] += st.lost

@@ -218,6 +218,54 @@ def _verdicts(cells: list[dict[str, Any]], kind: str) -> tuple[list[str], list[s
     return better, worse
 
 
+def _claims(d: dict[str, Any], cfg: Any) -> Table:
+    """The issue's claims, checked cell by cell (expert trajectories)."""
+    cells = d["cells"]
+    rows: list[list[str]] = []
+    ac = d.get("average_case") or {}
+    for kind, paper in (("position", 0.588), ("force", 0.426)):
+        v = ac.get(f"{kind}_improvement_vs_ekf")
+        rows.append([f"average case: PED ≥ {100 * paper:.1f}% better than the paper-style EKF ({kind}, "
+                     f"{ac.get('mode', '?')})", _pct(v), "yes" if v is not None and v >= paper else "no"])
+
+    def diff(c: dict[str, Any], kind: str) -> dict[str, Any]:
+        return c[f"{kind}_diff_vs_{REFERENCE}_{_UNITS[kind]}"]["ped"]
+
+    at12 = [c for c in cells if c["error"] == cfg.average_error]
+    if at12 and "force_rms_N" in at12[0]:
+        ok = [c for c in at12 if (diff(c, "force")["relative"] or 0) >= 0.30
+              and diff(c, "force")["ci95"][1] is not None and diff(c, "force")["ci95"][1] < 0]
+        worst = min(at12, key=lambda c: diff(c, "force")["relative"] or -math.inf)
+        rows.append([f"force: ≥ 30% lower RMS than the gated EKF, paired CI excluding 0, every loss model at "
+                     f"{100 * cfg.average_error:g}% error (all losses, both modes)", f"{len(ok)}/{len(at12)} cells",
+                     f"worst: {worst['loss_model']}/{worst['mode']}/{100 * worst['loss']:g}% loss, "
+                     f"{_pct(diff(worst, 'force')['relative'])}"])
+        clean = [c for c in cells if c["error"] == 0.0 and c["loss_model"] not in ("bernoulli", "ge20")]
+        if clean:
+            ok = [c for c in clean if diff(c, "force")["ci95"][1] is not None and diff(c, "force")["ci95"][1] < 0]
+            rows.append(["force without corruption, bursts ≥ 50 ms and outage: lower RMS than the gated EKF "
+                         "(CI excluding 0)", f"{len(ok)}/{len(clean)} cells", ""])
+        med = [(c["breakthrough_delay_ms"]["ped"]["median"], c["breakthrough_delay_ms"][REFERENCE]["median"])
+               for c in at12]
+        one = sum(1 for p, _ in med if p is not None and p <= 1.0 + 1e-9)
+        more = sum(1 for p, g in med if g is None or (p is not None and g > p))
+        rows.append(["breakthrough rendering delay: PED median one sample, the gated EKF more",
+                     f"PED 1 sample in {one}/{len(med)}; gated slower in {more}/{len(med)}", ""])
+        fd = [c["false_drops_per_stream"]["ped"]["mean"] for c in at12]
+        rows.append(["false drops per stream (PED), counted", f"{_fmt(min(fd))}–{_fmt(max(fd))}",
+                     f"gated EKF: {_fmt(min(c['false_drops_per_stream'][REFERENCE]['mean'] for c in at12))}–"
+                     f"{_fmt(max(c['false_drops_per_stream'][REFERENCE]['mean'] for c in at12))}"])
+    if cells and "position_rms_mm" in cells[0]:
+        worse = [c for c in cells if diff(c, "position")["ci95"][0] is not None and diff(c, "position")["ci95"][0] > 0]
+        better = [c for c in cells if diff(c, "position")["ci95"][1] is not None and diff(c, "position")["ci95"][1] < 0]
+        rows.append(["position: PED no worse than the gated EKF beyond the paired CI",
+                     f"worse in {len(worse)}/{len(cells)} cells, better in {len(better)}",
+                     ", ".join(f"{c['loss_model']}/{c['mode']}/{100 * c['error']:g}%/{100 * c['loss']:g}%"
+                               for c in worse[:12])])
+    return Table(["claim (issue 3)", "result", "note"], rows,
+                 caption="The issue's claims checked on the expert trajectories, cell by cell.")
+
+
 def transmission_section(result: TransmissionResult, out_dir: str | Path) -> Section:
     """The report section of Experiment 1 (writes its figures into ``out_dir``).
 
@@ -265,6 +313,7 @@ def transmission_section(result: TransmissionResult, out_dir: str | Path) -> Sec
             f"against the gated EKF, by {_pct(pos_ref)} and {_pct(force_ref)}. "
             "Against an EKF that accepts every finite value, most of the gain is rejecting corrupted samples, which "
             "the gated EKF does without any expert model.")
+    tables.append(_claims(d, cfg))
     header = ["loss model", "mode", "error"]
     for kind in kinds:
         header += [f"{kind} {_LABEL[p]} ({_UNITS[kind]})" for p in preds] + [f"{kind} PED − gated (rel, wins)"]
