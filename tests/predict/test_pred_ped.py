@@ -136,3 +136,65 @@ def test_position_gap_over_a_breakthrough_follows_the_plunge(expert_model: Exper
         err_kf = np.abs(kf[sl, 2] - demo.position_mm[sl, 2]).mean()
         wins += err_ped < err_kf
     assert wins >= 5
+
+
+def test_boxes_cover_their_training_breakthroughs(expert_model: ExpertModel) -> None:
+    from telesurg.predict._ped import _puncture_boxes
+
+    p = expert_model.punctures_
+    boxes = _puncture_boxes(p, 3.0, 0.99)
+    inside = [any(np.all(b.lo <= row) and np.all(row <= b.hi) for b in boxes) for row in p]
+    assert np.mean(inside) >= 0.9  # only outliers (beyond 5 robust sd of their layer) may be left out
+    for b in boxes:
+        assert np.all(b.lo < b.centre) and np.all(b.centre < b.hi) and np.all(b.sd > 0)
+
+
+def test_a_drop_far_below_the_rupture_force_waits_for_a_second_sample(expert_model: ExpertModel,
+                                                                   held_out_demos: DemoSet) -> None:
+    """On a channel seen to corrupt 12% of the samples, a drop to the after-level while the layer holds far
+    less than it ruptures at is most likely a corruption: rejected at once, but accepted when the next
+    sample agrees.  (On a clean channel the same drop is more likely a breakthrough.)"""
+    from telesurg.predict._ped import _puncture_boxes
+
+    f, t, depth = force_stream(held_out_demos[3])
+    box = min(_puncture_boxes(expert_model.punctures_, 3.0, 0.99), key=lambda b: b.centre[0])
+    # the first tick inside the layer's depth box with the force 2 predictive sd below its rupture force
+    level = box.centre[1] - 2.0 * box.sd[1]
+    cand = np.flatnonzero((depth[:, 0] >= box.lo[0]) & (f[:, 2] >= max(level, box.lo[1])) & (f[:, 2] < box.centre[1]))
+    assert cand.size
+    i = int(cand[0])
+    bad = f.copy()
+    clean = f.copy()
+    hit = np.flatnonzero(np.random.default_rng(4).random(i - 50) < 0.12)
+    bad[hit, 2] += 200.0  # rejected for sure: the corruption rate the receiver has seen
+    clean[i, 2] = bad[i, 2] = box.centre[2]  # a single corrupted sample exactly where breakthroughs land
+    _, acc_clean = feed(PEDForcePredictor(expert_model), clean, t, depth)
+    assert acc_clean[i, 2]
+    out, acc = feed(PEDForcePredictor(expert_model), bad, t, depth)
+    assert not acc[i, 2] and abs(out[i, 2] - f[i, 2]) < 2.0
+    np.testing.assert_array_equal(out[i + 1: i + 10], f[i + 1: i + 10])
+    # the same value held for two samples (a real drop that looks early) is accepted at the second
+    bad[i + 1, 2] = box.centre[2] + 0.1
+    out, acc = feed(PEDForcePredictor(expert_model), bad, t, depth)
+    assert not acc[i, 2] and acc[i + 1, 2] and out[i + 1, 2] == bad[i + 1, 2]
+
+
+def test_heavier_corruption_makes_the_breakthrough_test_stricter(expert_model: ExpertModel,
+                                                               held_out_demos: DemoSet) -> None:
+    """The same true breakthrough, after a history of many or few rejected samples: the posterior odds
+    use the corruption rate seen so far, so acceptance at once can only get harder."""
+    f, t, depth = force_stream(held_out_demos[0])
+    i = int(np.argmax(f[:-1, 2] - f[1:, 2])) + 1
+    rng = np.random.default_rng(3)
+    verdicts = []
+    for rate in (0.0, 0.5):
+        bad = f.copy()
+        hit = np.flatnonzero(rng.random(i - 50) < rate)
+        bad[hit, 2] += 200.0  # rejected for sure, counted in the corruption rate
+        pred = PEDForcePredictor(expert_model)
+        out, acc = feed(pred, bad, t, depth)
+        verdicts.append((bool(acc[i, 2]), pred._n_rejected / max(pred._n_received, 1)))
+        assert acc[i + 1, 2] and out[i + 1, 2] == f[i + 1, 2]  # at most one sample late
+    assert verdicts[0][0]  # clean history: the breakthrough is rendered in its first sample
+    assert verdicts[1][1] > verdicts[0][1] + 0.3
+    assert verdicts[1][0] <= verdicts[0][0]

@@ -6,11 +6,15 @@ receiving end of a stream, PED uses it for two things:
 * **Judging each received sample.**  A sample is rendered as-is when it lies
   within ``gate_sigma`` standard deviations of what the expert model predicts
   from the last accepted sample; otherwise it is taken for a transmission error
-  and replaced by the prediction.  A large *drop* of the axial force is
-  accepted at once when the depth is where the experts' demonstrations
-  punctured (a breakthrough: the true force falls 30-60 N within a
-  millisecond), so a real puncture is rendered in its first sample instead of
-  being gated away as a corruption.  As in the gated EKF, ``n_confirm``
+  and replaced by the prediction.  A large *drop* of the axial force where
+  the experts' demonstrations punctured (a breakthrough: the true force falls
+  30-60 N within a millisecond) is weighed as a breakthrough against a
+  corruption: the layer's rupture-force distribution gives the probability
+  that it gives way in this tick, the level breakthroughs fall to gives the
+  likelihood of the value, and the rate of samples rejected so far gives the
+  corruption prior.  When the breakthrough is the likelier it is rendered in
+  its first sample instead of being gated away; otherwise a second sample
+  that agrees confirms it.  As in the gated EKF, ``n_confirm``
   consecutive rejected samples that agree with each other are a real change
   (the operator is not the expert) and are accepted.
 * **Predicting through gaps.**  The force is predicted by GMR on the model's
@@ -27,6 +31,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Mapping
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -61,9 +66,13 @@ class PEDForcePredictor(Predictor):
     puncture_margin_mm : float, default 3.0
         Smallest half-width in depth of a breakthrough box, and half the depth
         gap that separates two layers' breakthroughs.
-    box_sigma : float, default 3.0
-        Half-width of a breakthrough box in robust standard deviations
-        (1.4826 MAD) of the layer's training breakthroughs.
+    box_coverage : float, default 0.99
+        Coverage of a breakthrough box: each side is a normal prediction
+        interval for one new breakthrough of the layer from its training
+        breakthroughs (see :func:`_puncture_boxes`).
+    corruption_range_N : float, default 150.0
+        Width of the range a corrupted axial value is taken to be uniform
+        over, in the posterior odds of a breakthrough (see ``_breakthrough``).
     revert_window_s : float, default 0.02
         For this long after a drop accepted as a puncture, a sample back at
         the level before the drop is accepted too (the drop was a corrupted
@@ -90,7 +99,8 @@ class PEDForcePredictor(Predictor):
         drop_min_N: float = 5.0,
         puncture_margin_mm: float = 3.0,
         revert_window_s: float = 0.02,
-        box_sigma: float = 3.0,
+        box_coverage: float = 0.99,
+        corruption_range_N: float = 150.0,
         name: str = "ped",
     ) -> None:
         self.model = model
@@ -100,7 +110,8 @@ class PEDForcePredictor(Predictor):
         self.drop_min_N = drop_min_N
         self.puncture_margin_mm = puncture_margin_mm
         self.revert_window_s = revert_window_s
-        self.box_sigma = box_sigma
+        self.box_coverage = box_coverage
+        self.corruption_range_N = corruption_range_N
         self.name = name
 
     def reset(self, y0: np.ndarray, t0_s: float) -> None:
@@ -118,7 +129,10 @@ class PEDForcePredictor(Predictor):
             raise ConfigError(f"{owner}: the force stream has 3 fields [fx, fy, fz], y0 has {len(values)}")
         self._reg = self.model.regressor("force_step", given=FORCE_STEP_GIVEN, predict=_DF)
         self.model.warm_up()
-        self._boxes = _puncture_boxes(self.model.punctures_, margin, positive(owner, "box_sigma", self.box_sigma))
+        cover = self.box_coverage
+        if isinstance(cover, bool) or not isinstance(cover, int | float) or not 0.0 < cover < 1.0:
+            raise ConfigError(f"{owner}: box_coverage must be in (0, 1), got {cover!r}")
+        self._boxes = _puncture_boxes(self.model.punctures_, margin, float(cover))
         self._x = np.zeros(3)
         self._mean = np.zeros(3)
         self._pcov = np.zeros((3, 3))
@@ -131,6 +145,13 @@ class PEDForcePredictor(Predictor):
         self._pending: list[list[float]] = [[], [], []]
         self._alt_fz = 0.0
         self._alt_until_s = -math.inf
+        self._range = positive(owner, "corruption_range_N", self.corruption_range_N)
+        self._n_received = 0
+        self._n_rejected = 0
+        self._rate = 0.0  # recent rate of the accepted axial force, N/s
+        self._t_fz = t0
+        self._cand: tuple[float, float] | None = None  # (value, tolerance) of a drop that may be confirmed
+        self._cand_tol = 0.0
         self.accepted = True
         self._t = t0
         self._ready = True
@@ -148,22 +169,55 @@ class PEDForcePredictor(Predictor):
         tol = self._gate * self._noise * math.sqrt(2.0)
         return all(abs(v - m) <= tol for v in window)
 
-    def _breakthrough(self, depth_mm: float, force_before_N: float, fz_N: float) -> bool:
-        """Is a fall of fz from ``force_before_N`` to ``fz_N`` at this depth like the experts' breakthroughs?
+    def _breakthrough(self, depth_mm: float, force_before_N: float, fz_N: float, dt_s: float) -> int:
+        """Is a fall of fz from ``force_before_N`` to ``fz_N`` at this depth one of the experts' breakthroughs?
+
+        Returns ``ACCEPT`` (render it now), ``CANDIDATE`` (inside a layer's box
+        but more likely a corruption: accept if the next sample agrees) or
+        ``REJECT``.
 
         Each cluster of training breakthroughs (one per tissue layer; clusters
         are split where sorted depths are more than ``2 * puncture_margin_mm``
-        apart) is a box of ``box_sigma`` robust standard deviations around its
-        median depth (widened by ``DEPTH_BOX_FACTOR``) and force after, and a
-        lower bound on the force before.  A corrupted sample lands
-        anywhere; a breakthrough starts from the layer's puncture force and
-        lands on the friction and cutting level of the next layer.
+        apart) is a box of prediction intervals in depth and force after, and
+        a lower bound on the force before.  Inside a box the drop is accepted
+        at once when the posterior odds of a breakthrough against a corruption
+        are at least one::
+
+            h * N(fz; mu_a, s_a) >= eps * (1 - h) / corruption_range_N
+
+        where ``h`` is the probability that the layer ruptures in this tick,
+        given it held up to ``force_before_N`` and its rupture force is
+        ``N(mu_b, s_b)`` (the training breakthroughs' force before):
+        ``h = [Phi(z + df / s_b) - Phi(z)] / [1 - Phi(z)]``, ``z = (f - mu_b) /
+        s_b``, ``df`` the force rise expected over the tick (the recent rate
+        of accepted samples); ``N(fz; mu_a, s_a)`` is the density of the
+        level the force falls to; ``eps`` is the fraction of received axial
+        samples rejected so far (a Beta(1, 49) prior: 2 %); and a corrupted
+        value is taken as uniform over ``corruption_range_N``.  Far below a
+        layer's usual rupture force a drop is far more likely a corrupted
+        sample; near and above it, a breakthrough.
         """
-        for lo, hi in self._boxes:
+        for box in self._boxes:
+            lo, hi = box.lo, box.hi
             # one-sided in the force before: a layer holding more than usual is more likely to rupture
-            if lo[0] <= depth_mm <= hi[0] and lo[1] <= force_before_N and lo[2] <= fz_N <= hi[2]:
-                return fz_N >= -self._gate * self._noise
-        return False
+            if not (lo[0] <= depth_mm <= hi[0] and lo[1] <= force_before_N and lo[2] <= fz_N <= hi[2]):
+                continue
+            if fz_N < -self._gate * self._noise:
+                return REJECT
+            sd_b, sd_a = float(box.sd[1]), float(box.sd[2])
+            rise_N = max(self._rate * dt_s, _MIN_RISE_N)
+            zb = (force_before_N - float(box.centre[1])) / sd_b
+            surv = 0.5 * math.erfc(zb / _SQRT2)
+            surv_next = 0.5 * math.erfc((zb + rise_N / sd_b) / _SQRT2)
+            h = (surv - surv_next) / surv if surv > 1e-300 else 1.0
+            za = (fz_N - float(box.centre[2])) / sd_a
+            lik = math.exp(-0.5 * za * za) / (sd_a * math.sqrt(2.0 * math.pi))
+            eps = (self._n_rejected + _EPS_PRIOR[0]) / (self._n_received + _EPS_PRIOR[0] + _EPS_PRIOR[1])
+            if h * lik >= eps * (1.0 - h) / self._range:
+                return ACCEPT
+            self._cand_tol = sd_a
+            return CANDIDATE
+        return REJECT
 
     def step(self, t_s: float, y: np.ndarray | None, aux: np.ndarray | None = None) -> np.ndarray:
         if not self._ready:
@@ -203,7 +257,11 @@ class PEDForcePredictor(Predictor):
                 sd = math.sqrt(pcov[j, j] + noise2)
                 ok = abs(v - pred[j]) <= self._gate * sd
                 if not ok and j == 2 and f[2] - v >= self._drop:
-                    ok = self._breakthrough(z, f[2], v)
+                    verdict = self._breakthrough(z, f[2], v, t_s - self._t_fz)
+                    if verdict == CANDIDATE and self._cand is not None and abs(v - self._cand[0]) <= self._cand[1]:
+                        verdict = ACCEPT  # the second sample of a drop inside a layer's box agrees with the first
+                    self._cand = (v, self._cand_tol) if verdict == CANDIDATE else None
+                    ok = verdict == ACCEPT
                     if ok:  # keep the level before the drop as the other hypothesis for a while
                         self._alt_fz = f[2]
                         self._alt_until_s = t_s + self.revert_window_s
@@ -217,6 +275,17 @@ class PEDForcePredictor(Predictor):
                     if len(w) > self._n_confirm:
                         del w[0]
                     ok = len(w) == self._n_confirm and self._agree(w)
+            if j == 2:
+                self._n_received += 1
+                if not ok:
+                    self._n_rejected += 1
+                else:
+                    dt = t_s - self._t_fz
+                    inc = v - f[2]
+                    if dt > 0.0 and abs(inc) < self._drop:
+                        self._rate += _RATE_WEIGHT * (inc / dt - self._rate)
+                    self._t_fz = t_s
+                    self._cand = None
             if ok:
                 self._pending[j].clear()
                 out[j] = v
@@ -247,29 +316,70 @@ class PEDForcePredictor(Predictor):
         return out.copy()
 
 
-#: Widening of the depth side of a breakthrough box relative to its force sides.
-DEPTH_BOX_FACTOR = 5.0 / 3.0
+#: Outcomes of :meth:`PEDForcePredictor._breakthrough`.
+REJECT, CANDIDATE, ACCEPT = 0, 1, 2
+
+#: Beta prior (rejected, accepted) of the corruption rate of the axial force.
+_EPS_PRIOR = (1.0, 49.0)
+
+#: Smallest force rise over a tick used in the rupture hazard, newtons.
+_MIN_RISE_N = 1e-3
+
+#: Weight of a new accepted increment in the force-rate average.
+_RATE_WEIGHT = 0.05
+
+_SQRT2 = math.sqrt(2.0)
 
 #: Smallest spread of a breakthrough box in force, newtons.
 _MIN_FORCE_SD_N = 1.0
 
+#: Training breakthroughs further than this many robust standard deviations
+#: from their layer's median are left out of its box (a mis-detected drop).
+_OUTLIER_SD = 5.0
 
-def _puncture_boxes(punctures: np.ndarray, margin_mm: float, n_sd: float) -> list[tuple[np.ndarray, np.ndarray]]:
-    """Boxes ``(low, high)`` over ``[depth, force before, force after]``, one per layer's breakthroughs."""
+
+@dataclass(frozen=True)
+class _Box:
+    """One layer's breakthroughs over ``[depth_mm, force before N, force after N]``."""
+
+    lo: np.ndarray
+    hi: np.ndarray
+    centre: np.ndarray
+    sd: np.ndarray  # predictive standard deviation of one new breakthrough, s * sqrt(1 + 1/n)
+
+
+def _puncture_boxes(punctures: np.ndarray, margin_mm: float, coverage: float) -> list[_Box]:
+    """Boxes over ``[depth, force before, force after]``, one per layer's breakthroughs.
+
+    Each side is a normal prediction interval for one new breakthrough,
+    ``mean ± t_{n-1, (1+coverage)/2} · s · sqrt(1 + 1/n)``, from the ``n``
+    inlying training breakthroughs of the layer (those within
+    :data:`_OUTLIER_SD` robust standard deviations, 1.4826 MAD, of the median),
+    and never narrower than ``margin_mm`` in depth or ``3 * _MIN_FORCE_SD_N``
+    in force.  A box of the training points' own robust spread is too narrow:
+    with 8 breakthroughs per layer it left out a training breakthrough of its
+    own layer and the held-out insertion's.
+    """
+    from scipy.stats import t as student_t
+
     if punctures.size == 0:
         return []
     P = punctures[np.argsort(punctures[:, 0])]
     splits = np.flatnonzero(np.diff(P[:, 0]) > 2.0 * margin_mm) + 1
+    floor_half = np.array([margin_mm, 3.0 * _MIN_FORCE_SD_N, 3.0 * _MIN_FORCE_SD_N])
     boxes = []
     for cluster in np.split(P, splits):
-        # robust centre and spread (median, 1.4826 MAD): one odd breakthrough must not widen the box
-        mean = np.median(cluster, axis=0)
-        sd = 1.4826 * np.median(np.abs(cluster - mean), axis=0)
-        # depth varies with the patient's wall and the operator's tenting more than the layer's
-        # strength does: the depth side of the box is widened by DEPTH_BOX_FACTOR
-        half = np.maximum(n_sd * sd * [DEPTH_BOX_FACTOR, 1.0, 1.0],
-                          [margin_mm, n_sd * _MIN_FORCE_SD_N, n_sd * _MIN_FORCE_SD_N])
-        boxes.append((mean - half, mean + half))
+        med = np.median(cluster, axis=0)
+        robust_sd = np.maximum(1.4826 * np.median(np.abs(cluster - med), axis=0), floor_half / 3.0)
+        inliers = cluster[np.all(np.abs(cluster - med) <= _OUTLIER_SD * robust_sd, axis=1)]
+        n = len(inliers)
+        if n >= 2:
+            centre = inliers.mean(axis=0)
+            sd = np.maximum(inliers.std(axis=0, ddof=1) * math.sqrt(1.0 + 1.0 / n), floor_half / 3.0)
+            half = np.maximum(float(student_t.ppf(0.5 + coverage / 2.0, n - 1)) * sd, floor_half)
+        else:
+            centre, sd, half = med, floor_half / 3.0, floor_half
+        boxes.append(_Box(centre - half, centre + half, centre, sd))
     return boxes
 
 
