@@ -138,6 +138,34 @@ def test_position_gap_over_a_breakthrough_follows_the_plunge(expert_model: Exper
     assert wins >= 5
 
 
+def test_position_expert_term_only_after_a_breakthrough_and_within_the_experts_depths(
+        expert_model: ExpertModel, held_out_demos: DemoSet) -> None:
+    """Away from a breakthrough, or deeper than any expert went, PED's position is the gated filter's."""
+    from telesurg.predict import GatedKalmanPredictor
+
+    params = {"q": 1e5, "r": 1e-3}
+    demo = held_out_demos[2]
+    prof = depth_profile(demo)
+    fz = demo.force_N[:, 2]
+    i = int(np.argmax(fz[:-1] - fz[1:])) + 1
+    arrived = np.random.default_rng(1).random(demo.n_samples) > 0.2
+    arrived[i: i + 60] = False
+    z_contact = demo.position_mm[prof.contact_index, 2] - prof.depth_mm[prof.contact_index]
+    kf, _ = feed(GatedKalmanPredictor(**params), demo.position_mm, demo.t_s, np.zeros((demo.n_samples, 1)), arrived)
+    for shift_mm, same in ((0.0, False), (-100.0, True)):  # -100: every depth beyond the experts' range
+        aux = np.column_stack([np.full(demo.n_samples, z_contact + shift_mm), fz])
+        ped, _ = feed(PEDPositionPredictor(expert_model, filter_params=params), demo.position_mm, demo.t_s, aux,
+                      arrived)
+        differs = np.flatnonzero(np.any(ped != kf, axis=1))
+        if same:
+            assert differs.size == 0
+        else:  # only in gaps within PLUNGE_S = 0.5 s after a breakthrough (8 N within 5 samples)
+            recent_max = np.array([fz[max(0, k - 4): k + 1].max() for k in range(len(fz))])
+            breaks = np.flatnonzero(recent_max - fz >= 8.0)
+            since = demo.t_s[differs][:, None] - demo.t_s[breaks][None, :]
+            assert differs.size > 0 and np.all(np.any((since >= 0) & (since <= 0.5), axis=1))
+
+
 def test_boxes_cover_their_training_breakthroughs(expert_model: ExpertModel) -> None:
     from telesurg.predict._ped import _puncture_boxes
 

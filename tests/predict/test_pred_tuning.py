@@ -125,3 +125,28 @@ def test_bad_tuning_inputs_raise_config_error(kwargs: dict, message: str) -> Non
     }
     with pytest.raises(ConfigError, match=message):
         tune(**args)
+
+
+class _AuxEcho(HoldPredictor):
+    """Hold, but renders the side information in a gap: tuning must pass each stream's own aux."""
+
+    def __init__(self, scale: float = 1.0) -> None:
+        super().__init__()
+        self.scale = scale
+
+    def _batch_key(self):  # no vectorised kernel: run_stream with aux
+        return None
+
+    def step(self, t_s, y, aux=None):
+        out = super().step(t_s, y, aux)
+        return out if y is not None or aux is None else np.asarray(aux, dtype=np.float64) * self.scale
+
+
+def test_side_information_reaches_each_training_stream() -> None:
+    truths = [np.linspace(0.0, k + 1.0, 400)[:, None] for k in range(3)]
+    cfg = ChannelConfig(loss=BernoulliLoss(0.3))
+    # aux is the truth itself: scale 1 reconstructs every gap exactly, any other scale does not
+    res = tune(_AuxEcho, truths, cfg, {"scale": [0.5, 1.0, 2.0]}, np.random.default_rng(0), train_aux=truths)
+    assert res.params == {"scale": 1.0} and res.score == 0.0
+    with pytest.raises(ConfigError, match="train_aux"):
+        tune(_AuxEcho, truths, cfg, {"scale": [1.0]}, np.random.default_rng(0), train_aux=truths[:2])

@@ -145,6 +145,11 @@ GRIDS: dict[str, dict[str, dict[str, dict[str, list[Any]]]]] = {
             "ekf": {"q": [1e1, 1e3, 1e5, 1e7], "r": [1e-4, 1e-2, 1.0, 1e2]},
             "ekf_ca": {"q": [1e3, 1e5, 1e7, 1e9], "r": [1e-4, 1e-2, 1.0, 1e2]},
             "ekf_gated": {"q": [1e4, 1e5, 1e6, 1e7], "r": [1e-4, 1e-3, 1e-2], "gate": [3.0, 5.0, 10.0, 20.0]},
+            # PED's weight of the expert's velocity, with the gated filter's tuned values inside (0: the gated
+            # filter).  Fixed at 1 (the precision-weighted fusion): the term acts only after a breakthrough,
+            # which the tuning channel's short Bernoulli gaps hardly cover (tuned on them, the weight came
+            # out anywhere from 0.1 to 3 with RMS differences of 0.1 %).
+            "ped": {"expert_weight": [1.0]},
         },
         "force": {
             "linear": {"horizon_s": [None, 0.002, 0.005, 0.02, 0.1]},
@@ -161,6 +166,7 @@ GRIDS: dict[str, dict[str, dict[str, dict[str, list[Any]]]]] = {
             "ekf": {"q": [1e5], "r": [1e-2]},
             "ekf_ca": {"q": [1e7], "r": [1e-2]},
             "ekf_gated": {"q": [1e5, 1e6], "r": [1e-3], "gate": [3.0, 10.0]},
+            "ped": {"expert_weight": [1.0]},
         },
         "force": {
             "linear": {"horizon_s": [0.002]},
@@ -467,7 +473,7 @@ def _prepare(task: PrepareTask) -> Prepared:
         streams[op] = {k: s[k] for k in pr.streams}
     leakage["train_fingerprints"] = list(train_prints.values())
 
-    tuned = _tune_all(pr, r, train)
+    tuned = _tune_all(pr, r, train, model)
     drops = model.punctures_[:, 1] - model.punctures_[:, 2] if model.punctures_.size else np.zeros(0)
     return Prepared(r, model_dict, tuned, streams, leakage, metrics.drop_threshold_N(drops))
 
@@ -490,8 +496,14 @@ def _factory(name: str) -> Any:
     raise ConfigError(f"no tuning for predictor {name!r}")
 
 
-def _tune_all(pr: Protocol, r: int, train: DemoSet) -> dict[str, dict[str, dict[str, dict[str, Any]]]]:
-    """Tune every baseline on the training streams, per stream kind and corruption mode."""
+def _tune_all(pr: Protocol, r: int, train: DemoSet,
+              model: ExpertModel) -> dict[str, dict[str, dict[str, dict[str, Any]]]]:
+    """Tune every baseline on the training streams, per stream kind and corruption mode.
+
+    PED's position predictor has one parameter of its own, the weight of the
+    expert's velocity in a gap; it is tuned the same way, on the same training
+    streams and channel, with the gated filter's tuned values inside.
+    """
     needed = [p for p in _TUNED if p in pr.predictors]
     if "ped" in pr.predictors and "ekf_gated" not in needed:
         needed.append("ekf_gated")  # PED's position predictor wraps the tuned gated filter
@@ -515,6 +527,16 @@ def _tune_all(pr: Protocol, r: int, train: DemoSet) -> dict[str, dict[str, dict[
                 res = tune(_factory(name), truths, _impair_with_handshake(config), grid,
                            _rng(pr.base_seed, r, 2, ki, mi), period_s=period, max_lanes=2048)
                 out[kind][mode][name] = {"params": dict(res.params), "rms": res.score}
+            ped_grid = GRIDS[pr.tuning][kind].get("ped")
+            if "ped" in pr.predictors and ped_grid is not None:
+                if all(len(v) == 1 for v in ped_grid.values()):
+                    out[kind][mode]["ped"] = {"params": {k: v[0] for k, v in ped_grid.items()}, "rms": None}
+                    continue
+                fp = {"model": "cv", **out[kind][mode]["ekf_gated"]["params"]}
+                res = tune(functools.partial(PEDPositionPredictor, model, filter_params=fp), truths,
+                           _impair_with_handshake(config), ped_grid, _rng(pr.base_seed, r, 5, ki, mi),
+                           period_s=period, train_aux=[s[kind].aux for s in train_streams])
+                out[kind][mode]["ped"] = {"params": dict(res.params), "rms": res.score}
     return out
 
 
@@ -574,7 +596,8 @@ def build_predictor(name: str, kind: str, params: Mapping[str, Mapping[str, Any]
     if name == "ped":
         if kind == "force":
             return PEDForcePredictor(model)
-        return PEDPositionPredictor(model, filter_params={"model": "cv", **params["ekf_gated"]["params"]})
+        return PEDPositionPredictor(model, filter_params={"model": "cv", **params["ekf_gated"]["params"]},
+                                    **params.get("ped", {}).get("params", {}))
     raise ConfigError(f"unknown predictor {name!r}; known: {PREDICTORS}")
 
 

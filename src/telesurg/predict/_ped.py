@@ -383,6 +383,18 @@ def _puncture_boxes(punctures: np.ndarray, margin_mm: float, coverage: float) ->
     return boxes
 
 
+#: A fall of the slave's axial force of at least this much within BREAKTHROUGH_WINDOW ticks is a
+#: breakthrough (as :func:`telesurg.align.detect_punctures`: 8 N within 5 ms).
+BREAKTHROUGH_DROP_N = 8.0
+BREAKTHROUGH_WINDOW = 5
+#: How long after a breakthrough the expert's plunge-and-arrest drives the gap prediction, seconds.
+PLUNGE_S = 0.5
+#: Time constant of the check that the operator moves like the experts, seconds.
+CONSISTENCY_WINDOW_S = 0.2
+#: Largest mean velocity residual, in expert predictive standard deviations, still "like the experts".
+CONSISTENCY_SD = 1.0
+
+
 class PEDPositionPredictor(Predictor):
     """PED for the position stream (master → slave), 3 fields ``[x, y, z]`` in millimetres.
 
@@ -400,7 +412,21 @@ class PEDPositionPredictor(Predictor):
     integrated tick by tick.  The slave measures its own axial force locally
     (no network), so when a layer gives way it knows at once that the expert
     would now plunge and then arrest -- the motion a constant-velocity filter
-    cannot foresee and whose samples its gate rejects.  Without the force
+    cannot foresee and whose samples its gate rejects.  The expert term acts
+    only in the :data:`PLUNGE_S` after such a breakthrough (a fall of the
+    sensed force of :data:`BREAKTHROUGH_DROP_N` within
+    :data:`BREAKTHROUGH_WINDOW` ticks): elsewhere the expert's velocity is a
+    population mean, a worse guess of where this operator's hand is going
+    than the operator's own recent velocity (measured: with the term always
+    on, 10-11 % higher RMS than the gated filter in 200 ms bursts and 500 ms
+    outages on expert trajectories, and up to several times higher on a
+    novice's).  And it acts only while this operator has lately moved like
+    the experts: the mean of ``v_m - v_e`` over the last ~0.2 s
+    (:data:`CONSISTENCY_WINDOW_S`) within :data:`CONSISTENCY_SD` predictive
+    standard deviation; a novice, slower and hesitant, is left to the filter;
+    and never beyond the depths the experts reached (``depth_range_mm_``),
+    where the GMR would extrapolate (a novice through the wall at 50 mm with
+    no force is not plunging as an expert at 35 mm would).  Without the force
     (``aux`` of length 1) the depth-only ``velocity`` GMR is used.  The
     lateral fields are the filter's: the deviation model describes the
     expert's spread about the mean trajectory, not where this operator is
@@ -471,6 +497,12 @@ class PEDPositionPredictor(Predictor):
         self._z_pred = values[2]
         self._t = t0
         self._in_gap = False
+        self._fz_hist: list[float] = []
+        self._res_mean = 0.0
+        self._var_mean = 0.0
+        self._n_cons = 0
+        self._cons_alpha = 1.0 - math.exp(-1e-3 / CONSISTENCY_WINDOW_S)  # per 1 kHz tick
+        self._t_break = -math.inf
         self._contact: float | None = None
         self._acc = np.ones(3, dtype=bool)
         self.accepted = True
@@ -484,6 +516,27 @@ class PEDPositionPredictor(Predictor):
     def accepted_fields(self) -> np.ndarray:
         return self._acc
 
+    @property
+    def _consistent(self) -> bool:
+        """Has this operator moved like the experts lately (see :meth:`_track_consistency`)?"""
+        return self._n_cons > 0 and abs(self._res_mean) <= CONSISTENCY_SD * math.sqrt(self._var_mean)
+
+    def _track_consistency(self, v_m: float, depth_mm: float) -> None:
+        """Running check that this operator's axial velocity is the experts' (at accepted samples).
+
+        Exponential averages over :data:`CONSISTENCY_WINDOW_S` of the residual
+        ``v_m - E[v | fz, depth]`` and of the expert's predictive variance; the
+        expert term is used in a gap only while the mean residual is within
+        :data:`CONSISTENCY_SD` predictive standard deviations.
+        """
+        self._x2[0] = self._fz
+        self._x2[1] = depth_mm
+        self._vel_f.predict_into(self._x2, self._vm, self._vc)
+        a = self._cons_alpha
+        self._res_mean += a * ((v_m - float(self._vm[0])) - self._res_mean)
+        self._var_mean += a * (float(self._vc[0, 0]) - self._var_mean)
+        self._n_cons += 1
+
     def step(self, t_s: float, y: np.ndarray | None, aux: np.ndarray | None = None) -> np.ndarray:
         if not self._ready:
             raise not_ready(type(self).__name__)
@@ -492,6 +545,13 @@ class PEDPositionPredictor(Predictor):
                 self._contact = float(aux[0])
             if len(aux) > 1 and math.isfinite(float(aux[1])):
                 self._fz = float(aux[1])
+            if self._fz is not None:
+                hist = self._fz_hist
+                hist.append(self._fz)
+                if len(hist) > BREAKTHROUGH_WINDOW:
+                    del hist[0]
+                if max(hist) - self._fz >= BREAKTHROUGH_DROP_N:
+                    self._t_break = t_s  # a layer just gave way under the slave's own sensor
         dt = max(t_s - self._t, 0.0)
         self._t = t_s
         out = self._kf.step(t_s, y, None)
@@ -501,12 +561,17 @@ class PEDPositionPredictor(Predictor):
         if acc[2]:
             self._in_gap = False
             self._z_pred = float(out[2])
+            if self._contact is not None and self._fz is not None and self._w > 0.0:
+                self._track_consistency(float(self._kf.x_prior[2, 1]), float(out[2]) - self._contact)
             return out
-        if self._contact is None or self._w == 0.0:
+        lo_mm, hi_mm = self.model.depth_range_mm_
+        if (self._contact is None or self._w == 0.0 or t_s - self._t_break > PLUNGE_S or not self._consistent
+                or not lo_mm <= float(out[2]) - self._contact <= hi_mm):
+            self._in_gap = False  # no breakthrough lately: the gated filter's own prediction
             return out
         x, P = self._kf.x_prior, self._kf.P_prior
         v_m, p_vv = float(x[2, 1]), float(P[2, 1, 1])
-        if not self._in_gap:  # the gap starts from the filter's prediction of this tick
+        if not self._in_gap:  # the expert term starts from the filter's prediction of this tick
             self._in_gap = True
             self._z_pred = float(out[2])
         else:

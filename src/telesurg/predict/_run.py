@@ -154,8 +154,13 @@ def _run_lanes(
     t_s: ArrayLike,
     y0: Sequence[ArrayLike] | None,
     max_lanes: int,
+    aux: Sequence[ArrayLike | None] | None = None,
 ) -> list[list[np.ndarray]]:
-    """Every predictor on every stream; result ``[p][s]`` of shape (n_s, d_s)."""
+    """Every predictor on every stream; result ``[p][s]`` of shape (n_s, d_s).
+
+    ``aux[s]`` is passed to :func:`run_stream` for predictors without a
+    batch kernel (those that use side information, e.g. PED).
+    """
     for p in predictors:
         if not isinstance(p, Predictor):
             raise ConfigError(f"run_batch: predictor must be a Predictor, got {type(p).__name__}")
@@ -172,6 +177,8 @@ def _run_lanes(
         raise ConfigError("run_batch: t_s must be finite and non-decreasing")
     if y0 is not None and len(y0) != len(streams):
         raise ConfigError(f"run_batch: y0 must give one start value per stream ({len(streams)}), got {len(y0)}")
+    if aux is not None and len(aux) != len(streams):
+        raise ConfigError(f"run_batch: aux must give one array (or None) per stream ({len(streams)}), got {len(aux)}")
     starts = []
     for i, (s, rec) in enumerate(zip(streams, recs, strict=True)):
         start = start_value(s) if y0 is None else np.asarray(y0[i], dtype=np.float64)
@@ -190,7 +197,7 @@ def _run_lanes(
             p.reset(starts[si], float(t[0]))
             key = p._batch_key()
             if key is None:
-                results[pi][si] = run_stream(p, s, t[:n], y0=starts[si])
+                results[pi][si] = run_stream(p, s, t[:n], aux=None if aux is None else aux[si], y0=starts[si])
                 continue
             for f in range(rec.shape[1]):
                 groups[(type(p), key)].append((pi, si, f, p._lane_spec(f)))

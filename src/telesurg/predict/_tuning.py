@@ -61,6 +61,7 @@ def tune(
     period_s: float | None = None,
     max_sweeps: int = 3,
     max_lanes: int = MAX_LANES,
+    train_aux: Sequence[np.ndarray] | None = None,
 ) -> TunedResult:
     """Choose predictor parameters minimising RMS error on impaired training streams.
 
@@ -90,6 +91,9 @@ def tune(
         For ``"coordinate"``.
     max_lanes : int, default 1024
         Lanes per vectorised pass (see :func:`run_batch`).
+    train_aux : sequence of ndarray, optional
+        Side information of each training stream (``aux`` of
+        :func:`run_stream`, e.g. the depth known at the receiver for PED).
 
     Returns
     -------
@@ -129,6 +133,10 @@ def tune(
             raise ConfigError(f"tune: impair_fn must return an ImpairedStream of the stream's shape (stream {i})")
         impaired.append(imp)
     t = np.arange(max(s.shape[0] for s in truths)) * float(period)
+    if train_aux is not None and len(train_aux) != len(truths):
+        raise ConfigError(
+            f"tune: train_aux must give one array per training stream ({len(truths)}), got {len(train_aux)}"
+        )
 
     table: list[dict[str, object]] = []
     scores: dict[tuple[object, ...], float] = {}
@@ -151,7 +159,7 @@ def tune(
             except TelesurgError as exc:
                 raise ConfigError(f"tune: grid setting {params} is invalid: {exc}") from exc
             predictors.append(predictor)
-        recs = _run_lanes(predictors, impaired, t, None, max_lanes)
+        recs = _run_lanes(predictors, impaired, t, None, max_lanes, aux=train_aux)
         for point, rec in zip(todo, recs, strict=True):
             score = _pooled_rms(rec, truths)
             scores[point] = score
