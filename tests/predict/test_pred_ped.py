@@ -226,3 +226,22 @@ def test_heavier_corruption_makes_the_breakthrough_test_stricter(expert_model: E
     assert verdicts[0][0]  # clean history: the breakthrough is rendered in its first sample
     assert verdicts[1][1] > verdicts[0][1] + 0.3
     assert verdicts[1][0] <= verdicts[0][0]
+
+
+def test_position_consistency_guard_catches_gross_mismatch_only(expert_model: ExpertModel) -> None:
+    """The running residual against E[v | fz, depth]: the expert's own velocity passes, one many
+    predictive sd away fails (and a moderately slower operator may pass: it is a guard, not a test)."""
+    mean, cov = np.zeros(1), np.zeros((1, 1))
+    reg = expert_model.regressor("velocity_force", given=("fz_N", "depth_mm"))
+    reg.predict_into(np.array([20.0, 15.0]), mean, cov)
+    v_e, s_e = float(mean[0]), float(np.sqrt(cov[0, 0]))
+    verdicts = {}
+    for label, v_m in (("expert", v_e), ("far", v_e + 5.0 * s_e)):
+        p = PEDPositionPredictor(expert_model, filter_params={"q": 1e5, "r": 1e-3})
+        p.reset(np.zeros(3), 0.0)
+        assert not p._consistent  # nothing seen yet: no expert term
+        p._fz = 20.0
+        for _ in range(1000):  # 1 s of accepted samples at 15 mm depth
+            p._track_consistency(v_m, 15.0)
+        verdicts[label] = p._consistent
+    assert verdicts == {"expert": True, "far": False}

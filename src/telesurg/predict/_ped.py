@@ -423,10 +423,14 @@ class PEDPositionPredictor(Predictor):
     novice's).  And it acts only while this operator has lately moved like
     the experts: the mean of ``v_m - v_e`` over the last ~0.2 s
     (:data:`CONSISTENCY_WINDOW_S`) within :data:`CONSISTENCY_SD` predictive
-    standard deviation; a novice, slower and hesitant, is left to the filter;
-    and never beyond the depths the experts reached (``depth_range_mm_``),
-    where the GMR would extrapolate (a novice through the wall at 50 mm with
-    no force is not plunging as an expert at 35 mm would).  Without the force
+    standard deviation.  That is a guard against gross mismatch only: the
+    experts' velocity spread near a breakthrough is wide, and an operator
+    pressing at a tenth of the experts' speed still passes it (measured on the
+    test fixtures).  What kept the expert term from hurting the novice
+    trajectories of Experiment 1 is the last condition: never beyond the
+    depths the experts reached (``depth_range_mm_``), where the GMR would
+    extrapolate (a novice through the wall at 50 mm with no force is not
+    plunging as an expert at 35 mm would).  Without the force
     (``aux`` of length 1) the depth-only ``velocity`` GMR is used.  The
     lateral fields are the filter's: the deviation model describes the
     expert's spread about the mean trajectory, not where this operator is
