@@ -28,7 +28,7 @@ from telesurg.data import DemoSet
 from telesurg.errors import ConfigError
 from telesurg.experiments._exec import Executor
 from telesurg.experiments._protocol import OPERATORS, PREDICTORS, REFERENCE, Cell, Protocol
-from telesurg.experiments._results import RawScores, summarise_cell, tuned_summary
+from telesurg.experiments._results import RawScores, run_record, run_record_from_dict, summarise_cell
 from telesurg.experiments._streams import STREAM_KINDS
 from telesurg.experiments._sweep import ProgressFn, base_seed_from, code_fingerprint, sweep
 from telesurg.model import ExpertModel
@@ -146,25 +146,12 @@ class DelayResult:
         }
         if "novice" in self.raw:
             out["novice"] = {"cells": self.summary("novice")}
-        out["tuned"] = tuned_summary(self.tuned)
-        out["leakage"] = self.leakage
-        out["seconds"] = dict(self.seconds)
-        out["source"] = dict(self.source)
-        if raw:
-            out["raw"] = {op: {k: s.to_dict() for k, s in kinds.items()} for op, kinds in self.raw.items()}
+        out.update(run_record(self, raw=raw))
         return out
 
     @classmethod
     def from_dict(cls, d: Mapping[str, Any]) -> DelayResult:
-        from telesurg.experiments._transmission import _tuned_from_summary
-
-        if d.get("experiment") != "delay" or "raw" not in d:
-            raise ConfigError("not a saved delay result with raw scores ('experiment', 'raw' keys)")
-        raw = {op: {k: RawScores.from_dict(s) for k, s in kinds.items()} for op, kinds in d["raw"].items()}
-        return cls(config=DelayConfig.from_dict(d["config"]), base_seed=int(d["base_seed"]),
-                   n_seeds=int(d["n_seeds"]), raw=raw, tuned=_tuned_from_summary(d.get("tuned", {}), int(d["n_seeds"])),
-                   leakage=list(d.get("leakage", [])), seconds=dict(d.get("seconds", {})),
-                   source=dict(d.get("source", {})))
+        return cls(config=DelayConfig.from_dict(d["config"]), **run_record_from_dict(d, "delay"))
 
 
 def run(

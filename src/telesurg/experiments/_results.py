@@ -18,7 +18,8 @@ from telesurg.errors import ConfigError
 from telesurg.experiments._protocol import REFERENCE, Cell, CellsOutput
 from telesurg.experiments._stats import mean_ci, paired_difference
 
-__all__ = ["RawScores", "UNITS", "collect", "summarise_cell", "tuned_summary"]
+__all__ = ["RawScores", "UNITS", "collect", "run_record", "run_record_from_dict", "summarise_cell",
+           "tuned_from_summary", "tuned_summary"]
 
 #: Units of each stream's scores, as they appear in JSON keys.
 UNITS = {"position": "mm", "force": "N"}
@@ -185,3 +186,39 @@ def tuned_summary(tuned: Sequence[Mapping[str, Any]]) -> dict[str, Any]:
                 slot["most_common"] = dict(best)
                 slot["most_common_seeds"] = n
     return out
+
+
+def tuned_from_summary(summary: Mapping[str, Any], n_seeds: int) -> list[dict[str, Any]]:
+    """Inverse of :func:`tuned_summary`: one ``kind -> mode -> predictor -> {"params", "rms"}`` per seed."""
+    tuned: list[dict[str, Any]] = [{} for _ in range(n_seeds)]
+    for kind, modes in summary.items():
+        for mode, preds in modes.items():
+            for name, slot in preds.items():
+                for s, (params, score) in enumerate(zip(slot["per_seed"], slot["rms_per_seed"], strict=True)):
+                    tuned[s].setdefault(kind, {}).setdefault(mode, {})[name] = {"params": params, "rms": score}
+    return tuned
+
+
+def run_record(result: Any, *, raw: bool) -> dict[str, Any]:
+    """The part of a sweep result's JSON that every experiment shares: tuning, leakage, timing, source, raw scores."""
+    out: dict[str, Any] = {"tuned": tuned_summary(result.tuned), "leakage": result.leakage}
+    if hasattr(result, "drop_threshold_N"):
+        out["drop_threshold_N"] = result.drop_threshold_N
+    out["seconds"] = dict(result.seconds)
+    out["source"] = dict(result.source)
+    if raw:
+        out["raw"] = {op: {k: s.to_dict() for k, s in kinds.items()} for op, kinds in result.raw.items()}
+    return out
+
+
+def run_record_from_dict(d: Mapping[str, Any], experiment: str) -> dict[str, Any]:
+    """Keyword arguments shared by the result classes' ``from_dict`` (everything but ``config``)."""
+    if d.get("experiment") != experiment or "raw" not in d:
+        raise ConfigError(f"not a saved {experiment} result with raw scores ('experiment', 'raw' keys)")
+    n_seeds = int(d["n_seeds"])
+    return {
+        "base_seed": int(d["base_seed"]), "n_seeds": n_seeds,
+        "raw": {op: {k: RawScores.from_dict(s) for k, s in kinds.items()} for op, kinds in d["raw"].items()},
+        "tuned": tuned_from_summary(d.get("tuned", {}), n_seeds), "leakage": list(d.get("leakage", [])),
+        "seconds": dict(d.get("seconds", {})), "source": dict(d.get("source", {})),
+    }

@@ -40,7 +40,7 @@ from telesurg.experiments._protocol import (
     Protocol,
     parse_loss_model,
 )
-from telesurg.experiments._results import RawScores, summarise_cell, tuned_summary
+from telesurg.experiments._results import RawScores, run_record, run_record_from_dict, summarise_cell
 from telesurg.experiments._streams import STREAM_KINDS
 from telesurg.experiments._sweep import ProgressFn, base_seed_from, code_fingerprint, sweep
 from telesurg.model import ExpertModel
@@ -303,26 +303,14 @@ class TransmissionResult:
         }
         if "novice" in self.raw:
             out["novice"] = {"cells": self.summary("novice"), "average_case": self.average_case("novice")}
-        out["tuned"] = tuned_summary(self.tuned)
-        out["leakage"] = self.leakage
-        out["drop_threshold_N"] = self.drop_threshold_N
-        out["seconds"] = dict(self.seconds)
-        out["source"] = dict(self.source)
-        if raw:
-            out["raw"] = {op: {k: s.to_dict() for k, s in kinds.items()} for op, kinds in self.raw.items()}
+        out.update(run_record(self, raw=raw))
         return out
 
     @classmethod
     def from_dict(cls, d: Mapping[str, Any]) -> TransmissionResult:
         """Rebuild a result saved with ``to_dict(raw=True)`` (tables and figures from saved results)."""
-        if d.get("experiment") != "transmission" or "raw" not in d:
-            raise ConfigError("not a saved transmission result with raw scores ('experiment', 'raw' keys)")
-        raw = {op: {k: RawScores.from_dict(s) for k, s in kinds.items()} for op, kinds in d["raw"].items()}
-        tuned = _tuned_from_summary(d.get("tuned", {}), int(d["n_seeds"]))
-        return cls(config=TransmissionConfig.from_dict(d["config"]), base_seed=int(d["base_seed"]),
-                   n_seeds=int(d["n_seeds"]), raw=raw, tuned=tuned, leakage=list(d.get("leakage", [])),
-                   drop_threshold_N=list(d.get("drop_threshold_N", [])), seconds=dict(d.get("seconds", {})),
-                   source=dict(d.get("source", {})))
+        return cls(config=TransmissionConfig.from_dict(d["config"]),
+                   drop_threshold_N=list(d.get("drop_threshold_N", [])), **run_record_from_dict(d, "transmission"))
 
 
 def _improvement(ped: np.ndarray, other: np.ndarray) -> float | None:
@@ -344,16 +332,6 @@ def _per_seed(ped: np.ndarray, other: np.ndarray) -> dict[str, Any]:
     if v.size == 0:
         return {"mean": None, "ci95": [None, None], "min": None}
     return {**mean_ci(v).to_dict(), "min": float(np.min(v))}
-
-
-def _tuned_from_summary(summary: Mapping[str, Any], n_seeds: int) -> list[dict[str, Any]]:
-    tuned: list[dict[str, Any]] = [{} for _ in range(n_seeds)]
-    for kind, modes in summary.items():
-        for mode, preds in modes.items():
-            for name, slot in preds.items():
-                for s, (params, score) in enumerate(zip(slot["per_seed"], slot["rms_per_seed"], strict=True)):
-                    tuned[s].setdefault(kind, {}).setdefault(mode, {})[name] = {"params": params, "rms": score}
-    return tuned
 
 
 def run(
