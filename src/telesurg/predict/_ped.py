@@ -151,7 +151,6 @@ class PEDForcePredictor(Predictor):
         self._rate = 0.0  # recent rate of the accepted axial force, N/s
         self._t_fz = t0
         self._cand: tuple[float, float] | None = None  # (value, tolerance) of a drop that may be confirmed
-        self._cand_tol = 0.0
         self.accepted = True
         self._t = t0
         self._ready = True
@@ -169,12 +168,14 @@ class PEDForcePredictor(Predictor):
         tol = self._gate * self._noise * math.sqrt(2.0)
         return all(abs(v - m) <= tol for v in window)
 
-    def _breakthrough(self, depth_mm: float, force_before_N: float, fz_N: float, dt_s: float) -> int:
+    def _breakthrough(self, depth_mm: float, force_before_N: float, fz_N: float,
+                      dt_s: float) -> tuple[int, float]:
         """Is a fall of fz from ``force_before_N`` to ``fz_N`` at this depth one of the experts' breakthroughs?
 
-        Returns ``ACCEPT`` (render it now), ``CANDIDATE`` (inside a layer's box
-        but more likely a corruption: accept if the next sample agrees) or
-        ``REJECT``.
+        Returns ``(verdict, tolerance_N)``: ``ACCEPT`` (render it now),
+        ``CANDIDATE`` (inside a layer's box but more likely a corruption: accept
+        if the next sample agrees within ``tolerance_N``, the predictive sd of
+        the layer's after-level) or ``REJECT``.
 
         Each cluster of training breakthroughs (one per tissue layer; clusters
         are split where sorted depths are more than ``2 * puncture_margin_mm``
@@ -203,7 +204,7 @@ class PEDForcePredictor(Predictor):
             if not (lo[0] <= depth_mm <= hi[0] and lo[1] <= force_before_N and lo[2] <= fz_N <= hi[2]):
                 continue
             if fz_N < -self._gate * self._noise:
-                return REJECT
+                return REJECT, 0.0
             sd_b, sd_a = float(box.sd[1]), float(box.sd[2])
             rise_N = max(self._rate * dt_s, _MIN_RISE_N)
             zb = (force_before_N - float(box.centre[1])) / sd_b
@@ -214,10 +215,9 @@ class PEDForcePredictor(Predictor):
             lik = math.exp(-0.5 * za * za) / (sd_a * math.sqrt(2.0 * math.pi))
             eps = (self._n_rejected + _EPS_PRIOR[0]) / (self._n_received + _EPS_PRIOR[0] + _EPS_PRIOR[1])
             if h * lik >= eps * (1.0 - h) / self._range:
-                return ACCEPT
-            self._cand_tol = sd_a
-            return CANDIDATE
-        return REJECT
+                return ACCEPT, sd_a
+            return CANDIDATE, sd_a
+        return REJECT, 0.0
 
     def step(self, t_s: float, y: np.ndarray | None, aux: np.ndarray | None = None) -> np.ndarray:
         if not self._ready:
@@ -257,10 +257,10 @@ class PEDForcePredictor(Predictor):
                 sd = math.sqrt(pcov[j, j] + noise2)
                 ok = abs(v - pred[j]) <= self._gate * sd
                 if not ok and j == 2 and f[2] - v >= self._drop:
-                    verdict = self._breakthrough(z, f[2], v, t_s - self._t_fz)
+                    verdict, tol = self._breakthrough(z, f[2], v, t_s - self._t_fz)
                     if verdict == CANDIDATE and self._cand is not None and abs(v - self._cand[0]) <= self._cand[1]:
                         verdict = ACCEPT  # the second sample of a drop inside a layer's box agrees with the first
-                    self._cand = (v, self._cand_tol) if verdict == CANDIDATE else None
+                    self._cand = (v, tol) if verdict == CANDIDATE else None
                     ok = verdict == ACCEPT
                     if ok:  # keep the level before the drop as the other hypothesis for a while
                         self._alt_fz = f[2]
