@@ -37,17 +37,14 @@ Gap inflation
     the nominal model would and re-acquisition after a long gap does not wait
     for jump recovery.
 
-The candidate track is written once, as plain arithmetic that runs on floats
-(the per-step path) and on arrays of lanes (the vectorised kernel) alike.
+The per-step path below is the reference; the compiled kernel of
+:mod:`telesurg.predict._kalman_kernel` repeats it operation for operation
+(``run_batch`` and ``tune`` use it) and the tests check the two agree bit for bit.
 """
 
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import dataclass
-from typing import cast
-
-import numpy as np
 
 from telesurg.errors import ConfigError
 
@@ -153,73 +150,15 @@ class GatedKalmanPredictor(KalmanPredictor):
         self.n_jumps += 1
         return tuple(state)
 
-    # --- vectorised kernel ---------------------------------------------------------
+    # --- compiled kernel (_kalman_kernel: the same rules, lane by lane) ------------------
 
-    def _batch_key(self) -> tuple[object, ...]:
-        return ("gated", self.model, self._tau, self._nc)
-
-    def _lane_spec(self, field: int) -> tuple[float, ...]:
-        return super()._lane_spec(field) + (self._agree2, self._reinit)
-
-    @classmethod
-    def _lanes_context(cls, key: tuple[object, ...], extra: np.ndarray) -> object:
-        L = extra.shape[0]
-        nc = int(key[3])  # type: ignore[call-overload]
-        return _Windows(
-            t=np.zeros((L, nc)), v=np.zeros((L, nc)), count=np.zeros(L, np.int64),
-            agree2=extra[:, 0].copy(), reinit=extra[:, 1].copy(),
-        )
-
-    @classmethod
-    def _lanes_reject(
-        cls, ctx: object, t: float, has: np.ndarray, ok: np.ndarray, v: np.ndarray, e: np.ndarray,
-        prior: list[np.ndarray], q: np.ndarray, r: np.ndarray, disc: _Discretisation, m: int,
-    ) -> tuple[np.ndarray, np.ndarray]:
-        w = cast(_Windows, ctx)
-        w.count[ok] = 0
-        rej = np.flatnonzero(has & ~ok)
-        nc = w.t.shape[1]
-        if rej.size:
-            w.t[rej, :-1] = w.t[rej, 1:]
-            w.t[rej, -1] = t
-            w.v[rej, :-1] = w.v[rej, 1:]
-            w.v[rej, -1] = v[rej]
-            w.count[rej] = np.minimum(w.count[rej] + 1, nc)
-            full = rej[w.count[rej] == nc]
-        else:
-            full = rej
-        if full.size == 0:
-            return full, np.zeros((0, len(prior)))
-        agree, state = candidate_track(
-            m, disc, [c[full] for c in prior[:m]], [c[full] for c in prior[m:]],
-            [w.t[full, j] for j in range(nc)], [w.v[full, j] for j in range(nc)],
-            r[full], q[full], w.reinit[full], w.agree2[full],
-        )
-        lanes = full[agree]
-        w.count[lanes] = 0
-        return lanes, np.column_stack(state)[agree]
+    def _kernel_window(self) -> tuple[int, bool]:
+        return self._nc, True
 
 
-@dataclass
-class _Windows:
-    """Per-lane window of rejected values (the newest ``count`` columns are valid)."""
-
-    t: np.ndarray
-    v: np.ndarray
-    count: np.ndarray
-    agree2: np.ndarray
-    reinit: np.ndarray
-
-
-def _entries(disc: _Discretisation, dt: Lane) -> tuple[tuple[Lane, ...], tuple[Lane, ...]]:
-    """``disc(dt)`` for a float, or entry by entry for an array of per-lane steps."""
-    if not isinstance(dt, np.ndarray):
-        return disc(float(dt))
-    uniq, inv = np.unique(dt, return_inverse=True)
-    table = np.array([disc(x)[0] + disc(x)[1] for x in uniq.tolist()])[inv]
-    nf = len(disc(0.0)[0])
-    cols = tuple(table[:, i] for i in range(table.shape[1]))
-    return cols[:nf], cols[nf:]
+def _entries(disc: _Discretisation, dt: float) -> tuple[tuple[float, ...], tuple[float, ...]]:
+    """``disc(dt)`` (transition and unit process-noise entries) for one step."""
+    return disc(float(dt))
 
 
 def candidate_track(
@@ -235,8 +174,6 @@ def candidate_track(
     agree2: Lane,
 ) -> tuple[Lane, list[Lane]]:
     """Filter a window of rejected values as a new track; do they lie on one?
-
-    Works on floats (one field) or on equal-length arrays (lanes) alike.
 
     Parameters
     ----------

@@ -54,7 +54,6 @@ from ._base import (
     not_ready,
     per_field,
     positive,
-    usable,
     wrong_length,
 )
 
@@ -104,16 +103,21 @@ def kinematic_transition(model: str, dt_s: float, tau_s: float | None = None) ->
 
 def _transition(model: str, dt: float, tau_s: float | None) -> tuple[np.ndarray, np.ndarray]:
     if tau_s is None:
+        # products, not powers: the compiled kernels (_kalman_kernel.transition_entries) repeat these
+        # operations exactly, and x**3 is not bit-identical to x * x * x
+        dt2 = dt * dt / 2.0
+        dt3 = dt * dt * dt
         if model == "cv":
             F = np.array([[1.0, dt], [0.0, 1.0]])
-            Q = np.array([[dt**3 / 3, dt**2 / 2], [dt**2 / 2, dt]])
+            Q = np.array([[dt3 / 3.0, dt2], [dt2, dt]])
         else:
-            F = np.array([[1.0, dt, dt * dt / 2], [0.0, 1.0, dt], [0.0, 0.0, 1.0]])
+            dt4 = dt * dt * dt * dt / 8.0
+            F = np.array([[1.0, dt, dt2], [0.0, 1.0, dt], [0.0, 0.0, 1.0]])
             Q = np.array(
                 [
-                    [dt**5 / 20, dt**4 / 8, dt**3 / 6],
-                    [dt**4 / 8, dt**3 / 3, dt**2 / 2],
-                    [dt**3 / 6, dt**2 / 2, dt],
+                    [dt * dt * dt * dt * dt / 20.0, dt4, dt3 / 6.0],
+                    [dt4, dt3 / 3.0, dt2],
+                    [dt3 / 6.0, dt2, dt],
                 ]
             )
         return F, Q
@@ -599,73 +603,55 @@ class KalmanPredictor(Predictor):
             raise not_ready(type(self).__name__)
         return np.array(self._acc, dtype=bool)
 
-    # --- vectorised kernel: the same arithmetic, lanes in numpy arrays ---------------
+    # --- compiled kernel: the same arithmetic, lane by lane (_kalman_kernel) ----------
 
-    def _batch_key(self) -> tuple[object, ...]:
-        return ("kalman", self.model, self._tau)
+    def _kernel_window(self) -> tuple[int, bool]:
+        """``(n_confirm, gated)`` of the compiled kernel: no window and no jump recovery here."""
+        return 0, False
+
+    def _batch_key(self) -> tuple[object, ...] | None:
+        if self._tau is not None:
+            return None  # the damped models' transition needs expm: run step by step
+        nc, gated = self._kernel_window()
+        return ("kalman", self._m, nc, gated)
 
     def _lane_spec(self, field: int) -> tuple[float, ...]:
-        return self._X[field] + self._PP[field] + (self._q[field], self._r[field], self._g2, self._gap_after,
-                                                   self._gap_scale)
+        from . import _kalman_kernel as kk
 
-    @classmethod
-    def _lanes_context(cls, key: tuple[object, ...], extra: np.ndarray) -> object:
-        """Per-lane state of the gating extension (None: plain filter)."""
-        return None
-
-    @classmethod
-    def _lanes_reject(
-        cls, ctx: object, t: float, has: np.ndarray, ok: np.ndarray, v: np.ndarray, e: np.ndarray,
-        prior: list[np.ndarray], q: np.ndarray, r: np.ndarray, disc: _Discretisation, m: int,
-    ) -> tuple[np.ndarray, np.ndarray]:
-        """Hook of the gating extension: lanes re-initialised at this tick and their new packed posteriors."""
-        raise NotImplementedError
+        nc, _ = self._kernel_window()
+        m = self._m
+        row = [0.0] * kk.L_SIZE(nc)
+        row[kk.L_X : kk.L_X + m] = self._X[field]
+        row[kk.L_P : kk.L_P + len(self._PP[field])] = self._PP[field]
+        row[kk.L_Q] = self._q[field]
+        row[kk.L_R] = self._r[field]
+        row[kk.L_G2] = self._g2
+        row[kk.L_GAP_AFTER] = self._gap_after
+        row[kk.L_GAP_SCALE] = self._gap_scale
+        row[kk.L_AGREE2] = getattr(self, "_agree2", 0.0)
+        row[kk.L_REINIT] = getattr(self, "_reinit", 1.0)
+        row[kk.L_TACC] = self._tacc[field]
+        window = self._cand[field]
+        row[kk.L_COUNT] = float(len(window))
+        for j, (tw, vw) in enumerate(window):
+            row[kk.L_WINDOW + j] = tw
+            row[kk.L_WINDOW + nc + j] = vw
+        return tuple(row)
 
     @classmethod
     def _batch_run(
         cls, key: tuple[object, ...], specs: np.ndarray, values: np.ndarray, arrived: np.ndarray, t: np.ndarray
     ) -> np.ndarray:
-        model, tau = str(key[1]), key[2]
-        m = MODELS[model]
-        k = m + m * (m + 1) // 2
-        n, L = values.shape
-        disc = _Discretisation(model, tau)  # type: ignore[arg-type]
-        st = [specs[:, i].copy() for i in range(k)]
-        q, r, g2, ga, gs = (specs[:, k + i] for i in range(5))
-        ctx = cls._lanes_context(key, specs[:, k + 5 :])
-        has_all = arrived & usable(values)
-        clean = np.where(has_all, values, 0.0)
-        out = np.empty((n, L))
-        if n == 0:
-            return out
-        t_prev = float(t[0])
-        tacc = np.full(L, t_prev)
-        for i in range(n):
-            ti = float(t[i])
-            dt = ti - t_prev
-            if dt > 0.0:
-                t_prev = ti
-            else:
-                dt = 0.0
-            qs = np.where(ti - tacc > ga, q * gs, q)
-            prior = lanes_predict(m, disc(dt), st, qs)
-            S = prior[m] + r
-            has = has_all[i]
-            v = clean[i]
-            e = v - prior[0]
-            ok = has & (e * e <= g2 * S)
-            post = lanes_update(m, prior, e, S, r)
-            st = [np.where(ok, a, b) for a, b in zip(post, prior, strict=True)]
-            if ctx is not None:
-                lanes, states = cls._lanes_reject(ctx, ti, has, ok, v, e, prior, q, r, disc, m)
-                if lanes.size:
-                    new = np.array(states)
-                    for j in range(k):
-                        st[j][lanes] = new[:, j]
-                    ok[lanes] = True
-            tacc = np.where(ok, ti, tacc)
-            out[i] = np.where(ok, v, prior[0])
-        return out
+        from . import _kalman_kernel as kk
+
+        _, m, nc, gated = key
+        lanes = np.ascontiguousarray(specs, dtype=np.float64)
+        vals = np.ascontiguousarray(np.where(arrived, values, np.nan).T)
+        out = np.empty_like(vals)
+        if vals.shape[1]:
+            kk.kalman_lanes(int(m), int(nc), bool(gated), lanes, vals, np.ascontiguousarray(t, dtype=np.float64),
+                            out)
+        return out.T
 
 
 #: A float (one field, the per-step path) or an array of lanes (the vectorised kernel).

@@ -225,21 +225,11 @@ class LinearPredictor(Predictor):
     def _batch_run(
         cls, key: tuple[object, ...], specs: np.ndarray, values: np.ndarray, arrived: np.ndarray, t: np.ndarray
     ) -> np.ndarray:
-        n, L = values.shape
-        y2, t2, slope, h = (specs[:, i].copy() for i in range(4))
-        ok_all = arrived & usable(values)
-        clean = np.where(ok_all, values, 0.0)
-        out = np.empty((n, L))
-        for i in range(n):
-            ti = float(t[i])
-            ok = ok_all[i]
-            v = clean[i]
-            dt = ti - t2
-            with np.errstate(divide="ignore", invalid="ignore"):
-                new_slope = (v - y2) / dt
-            slope = np.where(ok & (dt > 0.0), new_slope, slope)
-            y2 = np.where(ok, v, y2)
-            t2 = np.where(ok, ti, t2)
-            tau = ti - t2
-            out[i] = np.where(ok, v, y2 + slope * np.where(tau < h, tau, h))
-        return out
+        from ._kalman_kernel import linear_lanes  # compiled, the per-step arithmetic above
+
+        vals = np.ascontiguousarray(np.where(arrived, values, np.nan).T)
+        out = np.empty_like(vals)
+        if vals.shape[1]:
+            linear_lanes(np.ascontiguousarray(specs, dtype=np.float64), vals,
+                         np.ascontiguousarray(t, dtype=np.float64), out)
+        return out.T

@@ -1,0 +1,313 @@
+"""Compiled (numba) kernels of the Kalman baselines: whole streams, lane by lane.
+
+A *lane* is one field of one stream with one parameter setting.  The kernels
+repeat, in the same floating-point order, the per-step arithmetic of
+:class:`~telesurg.predict.KalmanPredictor` (``_step_cv`` / ``_step_ca``), of
+:class:`~telesurg.predict.GatedKalmanPredictor`'s gating and jump recovery
+(``_reject`` and :func:`~telesurg.predict._gated.candidate_track`) and of
+:class:`~telesurg.predict.LinearPredictor`, so their results equal the
+Python ``step`` path bit for bit (IEEE + - * / without fast-math; the tests
+check it).  They are what :func:`~telesurg.predict.run_batch` and
+:func:`~telesurg.predict.tune` run: a few tens of nanoseconds per lane and
+tick instead of microseconds.
+
+Only the white-noise models (``tau_s=None``) have a kernel; their transition
+entries are the closed forms of :func:`~telesurg.predict._kalman._transition`,
+written with the same operations.
+
+A lane's state is one float64 row (layout ``L_*`` below), so that
+:func:`gated_tick` can also drive the filter inside another kernel (PED's
+position predictor).  The kernels here call only each other (numba's on-disk
+cache does not notice edits to other modules a cached kernel calls into).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit
+
+__all__ = ["L_SIZE", "gated_tick", "kalman_lanes", "linear_lanes", "transition_entries"]
+
+MAX_ABS = 1e100  # as telesurg.predict._base.MAX_ABS (kept literal: no cross-module constant in a kernel)
+
+# Layout of a lane's state row.  State x (up to 3), covariance upper triangle P (up to 6), their
+# prior at the current tick, parameters, the time of the last accepted value, and the window of
+# rejected values (count, then n_confirm times, then n_confirm values).
+L_X = 0
+L_P = 3
+L_XPR = 9
+L_PPR = 12
+L_Q = 18
+L_R = 19
+L_G2 = 20
+L_GAP_AFTER = 21
+L_GAP_SCALE = 22
+L_AGREE2 = 23
+L_REINIT = 24
+L_TACC = 25
+L_COUNT = 26
+L_WINDOW = 27
+
+
+def L_SIZE(n_confirm: int) -> int:
+    """Length of a lane's state row for a window of ``n_confirm`` values."""
+    return L_WINDOW + 2 * n_confirm
+
+
+@njit(cache=True, nogil=True)
+def transition_entries(m, dt, fu):  # pragma: no cover - compiled
+    """``F`` (upper triangle without ``F[0, 0]``) then unit ``Q`` (upper triangle) into ``fu``.
+
+    cv: ``fu = [f01, f11, u00, u01, u11]``; ca: ``[f01, f02, f11, f12, f22,
+    u00, u01, u02, u11, u12, u22]`` (as ``_Discretisation``).
+    """
+    if m == 2:
+        fu[0] = dt
+        fu[1] = 1.0
+        fu[2] = dt * dt * dt / 3.0
+        fu[3] = dt * dt / 2.0
+        fu[4] = dt
+    else:
+        fu[0] = dt
+        fu[1] = dt * dt / 2.0
+        fu[2] = 1.0
+        fu[3] = dt
+        fu[4] = 1.0
+        fu[5] = dt * dt * dt * dt * dt / 20.0
+        fu[6] = dt * dt * dt * dt / 8.0
+        fu[7] = dt * dt * dt / 6.0
+        fu[8] = dt * dt * dt / 3.0
+        fu[9] = dt * dt / 2.0
+        fu[10] = dt
+
+
+@njit(cache=True, nogil=True)
+def _predict(m, fu, x, p, qs, xo, po):  # pragma: no cover - compiled
+    """``lanes_predict``: ``xo = F x``, ``po = F P F^T + qs Q`` (triangles)."""
+    if m == 2:
+        f01, f11 = fu[0], fu[1]
+        u00, u01, u11 = fu[2], fu[3], fu[4]
+        x0, x1 = x[0], x[1]
+        p00, p01, p11 = p[0], p[1], p[2]
+        a00 = p00 + f01 * p01
+        a01 = p01 + f01 * p11
+        xo[0] = x0 + f01 * x1
+        xo[1] = f11 * x1
+        po[0] = a00 + a01 * f01 + qs * u00
+        po[1] = a01 * f11 + qs * u01
+        po[2] = f11 * f11 * p11 + qs * u11
+    else:
+        f01, f02, f11, f12, f22 = fu[0], fu[1], fu[2], fu[3], fu[4]
+        u00, u01, u02, u11, u12, u22 = fu[5], fu[6], fu[7], fu[8], fu[9], fu[10]
+        x0, x1, x2 = x[0], x[1], x[2]
+        p00, p01, p02, p11, p12, p22 = p[0], p[1], p[2], p[3], p[4], p[5]
+        a00 = p00 + f01 * p01 + f02 * p02
+        a01 = p01 + f01 * p11 + f02 * p12
+        a02 = p02 + f01 * p12 + f02 * p22
+        a11 = f11 * p11 + f12 * p12
+        a12 = f11 * p12 + f12 * p22
+        a22 = f22 * p22
+        xo[0] = x0 + f01 * x1 + f02 * x2
+        xo[1] = f11 * x1 + f12 * x2
+        xo[2] = f22 * x2
+        po[0] = a00 + a01 * f01 + a02 * f02 + qs * u00
+        po[1] = a01 * f11 + a02 * f12 + qs * u01
+        po[2] = a02 * f22 + qs * u02
+        po[3] = a11 * f11 + a12 * f12 + qs * u11
+        po[4] = a12 * f22 + qs * u12
+        po[5] = a22 * f22 + qs * u22
+
+
+@njit(cache=True, nogil=True)
+def _update(m, x, p, e, S, r, xo, po):  # pragma: no cover - compiled
+    """``lanes_update``: the Joseph-form update of ``(x, p)`` by innovation ``e`` into ``(xo, po)``."""
+    if m == 2:
+        x0, x1 = x[0], x[1]
+        p00, p01, p11 = p[0], p[1], p[2]
+        k0 = p00 / S
+        k1 = p01 / S
+        b00 = p00 - k0 * p00
+        b01 = p01 - k0 * p01
+        b10 = p01 - k1 * p00
+        b11 = p11 - k1 * p01
+        xo[0] = x0 + k0 * e
+        xo[1] = x1 + k1 * e
+        po[0] = b00 - b00 * k0 + r * k0 * k0
+        po[1] = b01 - b00 * k1 + r * k0 * k1
+        po[2] = b11 - b10 * k1 + r * k1 * k1
+    else:
+        x0, x1, x2 = x[0], x[1], x[2]
+        p00, p01, p02, p11, p12, p22 = p[0], p[1], p[2], p[3], p[4], p[5]
+        k0 = p00 / S
+        k1 = p01 / S
+        k2 = p02 / S
+        b00 = p00 - k0 * p00
+        b01 = p01 - k0 * p01
+        b02 = p02 - k0 * p02
+        b10 = p01 - k1 * p00
+        b11 = p11 - k1 * p01
+        b12 = p12 - k1 * p02
+        b20 = p02 - k2 * p00
+        b22 = p22 - k2 * p02
+        xo[0] = x0 + k0 * e
+        xo[1] = x1 + k1 * e
+        xo[2] = x2 + k2 * e
+        po[0] = b00 - b00 * k0 + r * k0 * k0
+        po[1] = b01 - b00 * k1 + r * k0 * k1
+        po[2] = b02 - b00 * k2 + r * k0 * k2
+        po[3] = b11 - b10 * k1 + r * k1 * k1
+        po[4] = b12 - b10 * k2 + r * k1 * k2
+        po[5] = b22 - b20 * k2 + r * k2 * k2
+
+
+@njit(cache=True, nogil=True)
+def _candidate(m, nc, lane, work):  # pragma: no cover - compiled
+    """``candidate_track`` on the lane's full window; the new posterior in ``work[:9]``; do the values agree?"""
+    r = lane[L_R]
+    q = lane[L_Q]
+    s = lane[L_REINIT]
+    agree2 = lane[L_AGREE2]
+    wt = L_WINDOW
+    wv = L_WINDOW + nc
+    x = work[0:3]
+    p = work[3:9]
+    xo = work[9:12]
+    po = work[12:18]
+    fu = work[18:29]
+    zero = r * 0.0
+    if m == 2:
+        x[0] = lane[wv]
+        x[1] = lane[L_XPR + 1]
+        p[0] = r
+        p[1] = zero
+        p[2] = lane[L_PPR + 2] * s
+    else:
+        x[0] = lane[wv]
+        x[1] = lane[L_XPR + 1]
+        x[2] = lane[L_XPR + 2]
+        p[0] = r
+        p[1] = zero
+        p[2] = zero
+        p[3] = lane[L_PPR + 3] * s
+        p[4] = lane[L_PPR + 4] * s
+        p[5] = lane[L_PPR + 5] * s
+    k = m + m * (m + 1) // 2
+    agree = True
+    for j in range(1, nc):
+        transition_entries(m, lane[wt + j] - lane[wt + j - 1], fu)
+        _predict(m, fu, x, p, q, xo, po)
+        S = po[0] + r
+        e = lane[wv + j] - xo[0]
+        agree = agree and (e * e <= agree2 * S)
+        _update(m, xo, po, e, S, r, x, p)
+    return agree, k
+
+
+@njit(cache=True, nogil=True)
+def gated_tick(m, nc, gated, lane, fu, t, v, work):  # pragma: no cover - compiled
+    """One tick of one lane: predict to ``t``, then gate and update with ``v`` (NaN: nothing arrived).
+
+    ``fu`` holds the transition entries of this tick's ``dt``; ``t`` is the
+    filter's time (the largest tick time so far).  Updates ``lane`` in place
+    (state, prior, last-accepted time, window) and returns ``(rendered, accepted)``.
+    ``work`` is a scratch array of at least 29 floats.
+    """
+    x = lane[L_X:L_X + 3]
+    p = lane[L_P:L_P + 6]
+    xp = lane[L_XPR:L_XPR + 3]
+    pp = lane[L_PPR:L_PPR + 6]
+    q = lane[L_Q]
+    qs = q * lane[L_GAP_SCALE] if t - lane[L_TACC] > lane[L_GAP_AFTER] else q
+    _predict(m, fu, x, p, qs, xp, pp)
+    k2 = m * (m + 1) // 2
+    r = lane[L_R]
+    S = pp[0] + r
+    if -MAX_ABS <= v <= MAX_ABS:
+        e = v - xp[0]
+        if e * e <= lane[L_G2] * S:
+            _update(m, xp, pp, e, S, r, x, p)
+            lane[L_TACC] = t
+            lane[L_COUNT] = 0.0
+            return v, True
+        if gated:
+            c = int(lane[L_COUNT])
+            wt = L_WINDOW
+            wv = L_WINDOW + nc
+            if c == nc:  # slide the full window
+                for j in range(nc - 1):
+                    lane[wt + j] = lane[wt + j + 1]
+                    lane[wv + j] = lane[wv + j + 1]
+                c -= 1
+            lane[wt + c] = t
+            lane[wv + c] = v
+            c += 1
+            lane[L_COUNT] = float(c)
+            if c == nc:
+                agree, _ = _candidate(m, nc, lane, work)
+                if agree:
+                    for j in range(m):
+                        x[j] = work[j]
+                    for j in range(k2):
+                        p[j] = work[3 + j]
+                    lane[L_COUNT] = 0.0
+                    lane[L_TACC] = t
+                    return v, True
+    for j in range(m):
+        x[j] = xp[j]
+    for j in range(k2):
+        p[j] = pp[j]
+    return xp[0], False
+
+
+@njit(cache=True, nogil=True)
+def kalman_lanes(m, nc, gated, lanes, values, t, out):  # pragma: no cover - compiled
+    """Every lane over every tick: ``values`` (L, n) received (NaN: nothing arrived), ``out`` (L, n).
+
+    ``lanes`` (L, L_SIZE(nc)) holds each lane's state after ``reset`` and is
+    updated in place.
+    """
+    n = t.shape[0]
+    fu = np.empty(11)
+    work = np.empty(29)
+    for j in range(lanes.shape[0]):
+        lane = lanes[j]
+        t_prev = t[0]
+        dt_last = -1.0
+        for i in range(n):
+            ti = t[i]
+            dt = ti - t_prev
+            if dt > 0.0:
+                t_prev = ti
+            else:
+                dt = 0.0
+            if dt != dt_last:
+                transition_entries(m, dt, fu)
+                dt_last = dt
+            y, _ = gated_tick(m, nc, gated, lane, fu, t_prev, values[j, i], work)
+            out[j, i] = y
+
+
+@njit(cache=True, nogil=True)
+def linear_lanes(specs, values, t, out):  # pragma: no cover - compiled
+    """:class:`LinearPredictor` on every lane: ``specs`` (L, 4) ``[y2, t2, slope, horizon]``, ``values`` (L, n)."""
+    n = t.shape[0]
+    for j in range(specs.shape[0]):
+        y2 = specs[j, 0]
+        t2 = specs[j, 1]
+        slope = specs[j, 2]
+        h = specs[j, 3]
+        tc = t[0]
+        for i in range(n):
+            if t[i] > tc:
+                tc = t[i]
+            v = values[j, i]
+            if -MAX_ABS <= v <= MAX_ABS:
+                dt = tc - t2
+                if dt > 0.0:
+                    slope = (v - y2) / dt
+                y2 = v
+                t2 = tc
+                out[j, i] = v
+                continue
+            tau = tc - t2
+            out[j, i] = y2 + slope * (tau if tau < h else h)
