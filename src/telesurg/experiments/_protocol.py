@@ -92,7 +92,6 @@ from telesurg.predict import (
     PEDPositionPredictor,
     Predictor,
     run_batch,
-    run_stream,
     tune,
 )
 
@@ -127,9 +126,6 @@ MODES: tuple[str, ...] = ("bitflip", "noise", "none")
 NOISE_RANGE: tuple[float, float] = (10.0, 50.0)
 
 _TUNED = ("linear", "ekf", "ekf_ca", "ekf_gated")
-#: From this many cells on, a baseline runs through the vectorised kernels (one numpy pass per tick
-#: costs about as much as eight streams stepped one by one).
-BATCH_MIN_CELLS = 8
 
 #: Tuning grids per stream kind.  cv ``q``: white-noise acceleration density
 #: (units²/s³); ca ``q``: white-noise jerk density (units²/s⁵); ``r``: measurement
@@ -637,12 +633,11 @@ def _run_cells(task: CellsTask) -> CellsOutput:
         out: list[np.ndarray] = [np.empty(0)] * nc
         for mode, idx in by_mode.items():
             pred = build_predictor(name, task.kind, task.tuned[mode], model)
-            if name == "ped" or len(idx) < BATCH_MIN_CELLS:
-                for c in idx:
-                    out[c] = run_stream(pred, imps[c], t, aux=s.aux if name == "ped" else None)
-            else:  # the vectorised kernels, bit-identical to run_stream
-                for c, rec in zip(idx, run_batch(pred, [imps[c] for c in idx], t, max_lanes=2048), strict=True):
-                    out[c] = rec
+            # the compiled kernels, bit-identical to run_stream
+            recs_mode = run_batch(pred, [imps[c] for c in idx], t, max_lanes=2048,
+                                  aux=[s.aux] * len(idx) if name == "ped" else None)
+            for c, rec in zip(idx, recs_mode, strict=True):
+                out[c] = rec
         recs[name] = out
         seconds[name] = time.perf_counter() - t0
 

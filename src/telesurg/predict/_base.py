@@ -138,6 +138,16 @@ class Predictor(ABC):
     def _batch_key(self) -> tuple[object, ...] | None:
         return None
 
+    # --- optional compiled whole-stream kernel (used by run_batch for predictors without lanes) ---
+    #
+    # ``_run_compiled(received, arrived, t, aux)``, called after ``reset(y0, t[0])``, returns
+    # the (n, d) reconstruction that calling ``step`` on every tick would give, bit for bit,
+    # or None when this configuration has no kernel (run_batch then runs run_stream).
+
+    def _run_compiled(self, received: np.ndarray, arrived: np.ndarray, t: np.ndarray,
+                      aux: np.ndarray | None) -> np.ndarray | None:
+        return None
+
     def _lane_spec(self, field: int) -> tuple[float, ...]:
         raise NotImplementedError
 

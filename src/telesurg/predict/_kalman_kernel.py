@@ -82,62 +82,67 @@ def transition_entries(m, dt, fu):  # pragma: no cover - compiled
 
 
 @njit(cache=True, nogil=True)
-def _predict(m, fu, x, p, qs, xo, po):  # pragma: no cover - compiled
-    """``lanes_predict``: ``xo = F x``, ``po = F P F^T + qs Q`` (triangles)."""
+def _predict(m, fu, src, xs, ps, qs, dst, xd, pd):  # pragma: no cover - compiled
+    """``lanes_predict``: ``x = F x``, ``P = F P F^T + qs Q`` (triangles) from ``src`` to ``dst``.
+
+    ``xs``/``ps`` (``xd``/``pd``) are the offsets of the state and of its
+    covariance triangle in ``src`` (``dst``); offsets, not slices, because an
+    array view per tick costs more than the arithmetic.
+    """
     if m == 2:
         f01, f11 = fu[0], fu[1]
         u00, u01, u11 = fu[2], fu[3], fu[4]
-        x0, x1 = x[0], x[1]
-        p00, p01, p11 = p[0], p[1], p[2]
+        x0, x1 = src[xs], src[xs + 1]
+        p00, p01, p11 = src[ps], src[ps + 1], src[ps + 2]
         a00 = p00 + f01 * p01
         a01 = p01 + f01 * p11
-        xo[0] = x0 + f01 * x1
-        xo[1] = f11 * x1
-        po[0] = a00 + a01 * f01 + qs * u00
-        po[1] = a01 * f11 + qs * u01
-        po[2] = f11 * f11 * p11 + qs * u11
+        dst[xd] = x0 + f01 * x1
+        dst[xd + 1] = f11 * x1
+        dst[pd] = a00 + a01 * f01 + qs * u00
+        dst[pd + 1] = a01 * f11 + qs * u01
+        dst[pd + 2] = f11 * f11 * p11 + qs * u11
     else:
         f01, f02, f11, f12, f22 = fu[0], fu[1], fu[2], fu[3], fu[4]
         u00, u01, u02, u11, u12, u22 = fu[5], fu[6], fu[7], fu[8], fu[9], fu[10]
-        x0, x1, x2 = x[0], x[1], x[2]
-        p00, p01, p02, p11, p12, p22 = p[0], p[1], p[2], p[3], p[4], p[5]
+        x0, x1, x2 = src[xs], src[xs + 1], src[xs + 2]
+        p00, p01, p02, p11, p12, p22 = src[ps], src[ps + 1], src[ps + 2], src[ps + 3], src[ps + 4], src[ps + 5]
         a00 = p00 + f01 * p01 + f02 * p02
         a01 = p01 + f01 * p11 + f02 * p12
         a02 = p02 + f01 * p12 + f02 * p22
         a11 = f11 * p11 + f12 * p12
         a12 = f11 * p12 + f12 * p22
         a22 = f22 * p22
-        xo[0] = x0 + f01 * x1 + f02 * x2
-        xo[1] = f11 * x1 + f12 * x2
-        xo[2] = f22 * x2
-        po[0] = a00 + a01 * f01 + a02 * f02 + qs * u00
-        po[1] = a01 * f11 + a02 * f12 + qs * u01
-        po[2] = a02 * f22 + qs * u02
-        po[3] = a11 * f11 + a12 * f12 + qs * u11
-        po[4] = a12 * f22 + qs * u12
-        po[5] = a22 * f22 + qs * u22
+        dst[xd] = x0 + f01 * x1 + f02 * x2
+        dst[xd + 1] = f11 * x1 + f12 * x2
+        dst[xd + 2] = f22 * x2
+        dst[pd] = a00 + a01 * f01 + a02 * f02 + qs * u00
+        dst[pd + 1] = a01 * f11 + a02 * f12 + qs * u01
+        dst[pd + 2] = a02 * f22 + qs * u02
+        dst[pd + 3] = a11 * f11 + a12 * f12 + qs * u11
+        dst[pd + 4] = a12 * f22 + qs * u12
+        dst[pd + 5] = a22 * f22 + qs * u22
 
 
 @njit(cache=True, nogil=True)
-def _update(m, x, p, e, S, r, xo, po):  # pragma: no cover - compiled
-    """``lanes_update``: the Joseph-form update of ``(x, p)`` by innovation ``e`` into ``(xo, po)``."""
+def _update(m, src, xs, ps, e, S, r, dst, xd, pd):  # pragma: no cover - compiled
+    """``lanes_update``: the Joseph-form update by innovation ``e``, ``src`` to ``dst`` (offsets as ``_predict``)."""
     if m == 2:
-        x0, x1 = x[0], x[1]
-        p00, p01, p11 = p[0], p[1], p[2]
+        x0, x1 = src[xs], src[xs + 1]
+        p00, p01, p11 = src[ps], src[ps + 1], src[ps + 2]
         k0 = p00 / S
         k1 = p01 / S
         b00 = p00 - k0 * p00
         b01 = p01 - k0 * p01
         b10 = p01 - k1 * p00
         b11 = p11 - k1 * p01
-        xo[0] = x0 + k0 * e
-        xo[1] = x1 + k1 * e
-        po[0] = b00 - b00 * k0 + r * k0 * k0
-        po[1] = b01 - b00 * k1 + r * k0 * k1
-        po[2] = b11 - b10 * k1 + r * k1 * k1
+        dst[xd] = x0 + k0 * e
+        dst[xd + 1] = x1 + k1 * e
+        dst[pd] = b00 - b00 * k0 + r * k0 * k0
+        dst[pd + 1] = b01 - b00 * k1 + r * k0 * k1
+        dst[pd + 2] = b11 - b10 * k1 + r * k1 * k1
     else:
-        x0, x1, x2 = x[0], x[1], x[2]
-        p00, p01, p02, p11, p12, p22 = p[0], p[1], p[2], p[3], p[4], p[5]
+        x0, x1, x2 = src[xs], src[xs + 1], src[xs + 2]
+        p00, p01, p02, p11, p12, p22 = src[ps], src[ps + 1], src[ps + 2], src[ps + 3], src[ps + 4], src[ps + 5]
         k0 = p00 / S
         k1 = p01 / S
         k2 = p02 / S
@@ -149,58 +154,54 @@ def _update(m, x, p, e, S, r, xo, po):  # pragma: no cover - compiled
         b12 = p12 - k1 * p02
         b20 = p02 - k2 * p00
         b22 = p22 - k2 * p02
-        xo[0] = x0 + k0 * e
-        xo[1] = x1 + k1 * e
-        xo[2] = x2 + k2 * e
-        po[0] = b00 - b00 * k0 + r * k0 * k0
-        po[1] = b01 - b00 * k1 + r * k0 * k1
-        po[2] = b02 - b00 * k2 + r * k0 * k2
-        po[3] = b11 - b10 * k1 + r * k1 * k1
-        po[4] = b12 - b10 * k2 + r * k1 * k2
-        po[5] = b22 - b20 * k2 + r * k2 * k2
+        dst[xd] = x0 + k0 * e
+        dst[xd + 1] = x1 + k1 * e
+        dst[xd + 2] = x2 + k2 * e
+        dst[pd] = b00 - b00 * k0 + r * k0 * k0
+        dst[pd + 1] = b01 - b00 * k1 + r * k0 * k1
+        dst[pd + 2] = b02 - b00 * k2 + r * k0 * k2
+        dst[pd + 3] = b11 - b10 * k1 + r * k1 * k1
+        dst[pd + 4] = b12 - b10 * k2 + r * k1 * k2
+        dst[pd + 5] = b22 - b20 * k2 + r * k2 * k2
 
 
 @njit(cache=True, nogil=True)
 def _candidate(m, nc, lane, work):  # pragma: no cover - compiled
-    """``candidate_track`` on the lane's full window; the new posterior in ``work[:9]``; do the values agree?"""
+    """``candidate_track`` on the lane's full window: do its values agree?  The new posterior in ``work[0:9]``.
+
+    ``work`` layout: posterior x (0:3) and P (3:9), prior x (9:12) and P (12:18), entries (18:29).
+    """
     r = lane[L_R]
     q = lane[L_Q]
     s = lane[L_REINIT]
     agree2 = lane[L_AGREE2]
     wt = L_WINDOW
     wv = L_WINDOW + nc
-    x = work[0:3]
-    p = work[3:9]
-    xo = work[9:12]
-    po = work[12:18]
-    fu = work[18:29]
     zero = r * 0.0
+    work[0] = lane[wv]
+    work[1] = lane[L_XPR + 1]
     if m == 2:
-        x[0] = lane[wv]
-        x[1] = lane[L_XPR + 1]
-        p[0] = r
-        p[1] = zero
-        p[2] = lane[L_PPR + 2] * s
+        work[3] = r
+        work[4] = zero
+        work[5] = lane[L_PPR + 2] * s
     else:
-        x[0] = lane[wv]
-        x[1] = lane[L_XPR + 1]
-        x[2] = lane[L_XPR + 2]
-        p[0] = r
-        p[1] = zero
-        p[2] = zero
-        p[3] = lane[L_PPR + 3] * s
-        p[4] = lane[L_PPR + 4] * s
-        p[5] = lane[L_PPR + 5] * s
-    k = m + m * (m + 1) // 2
+        work[2] = lane[L_XPR + 2]
+        work[3] = r
+        work[4] = zero
+        work[5] = zero
+        work[6] = lane[L_PPR + 3] * s
+        work[7] = lane[L_PPR + 4] * s
+        work[8] = lane[L_PPR + 5] * s
+    fu = work[18:29]
     agree = True
     for j in range(1, nc):
         transition_entries(m, lane[wt + j] - lane[wt + j - 1], fu)
-        _predict(m, fu, x, p, q, xo, po)
-        S = po[0] + r
-        e = lane[wv + j] - xo[0]
+        _predict(m, fu, work, 0, 3, q, work, 9, 12)
+        S = work[12] + r
+        e = lane[wv + j] - work[9]
         agree = agree and (e * e <= agree2 * S)
-        _update(m, xo, po, e, S, r, x, p)
-    return agree, k
+        _update(m, work, 9, 12, e, S, r, work, 0, 3)
+    return agree
 
 
 @njit(cache=True, nogil=True)
@@ -212,20 +213,16 @@ def gated_tick(m, nc, gated, lane, fu, t, v, work):  # pragma: no cover - compil
     (state, prior, last-accepted time, window) and returns ``(rendered, accepted)``.
     ``work`` is a scratch array of at least 29 floats.
     """
-    x = lane[L_X:L_X + 3]
-    p = lane[L_P:L_P + 6]
-    xp = lane[L_XPR:L_XPR + 3]
-    pp = lane[L_PPR:L_PPR + 6]
     q = lane[L_Q]
     qs = q * lane[L_GAP_SCALE] if t - lane[L_TACC] > lane[L_GAP_AFTER] else q
-    _predict(m, fu, x, p, qs, xp, pp)
+    _predict(m, fu, lane, L_X, L_P, qs, lane, L_XPR, L_PPR)
     k2 = m * (m + 1) // 2
     r = lane[L_R]
-    S = pp[0] + r
+    S = lane[L_PPR] + r
     if -MAX_ABS <= v <= MAX_ABS:
-        e = v - xp[0]
+        e = v - lane[L_XPR]
         if e * e <= lane[L_G2] * S:
-            _update(m, xp, pp, e, S, r, x, p)
+            _update(m, lane, L_XPR, L_PPR, e, S, r, lane, L_X, L_P)
             lane[L_TACC] = t
             lane[L_COUNT] = 0.0
             return v, True
@@ -242,21 +239,19 @@ def gated_tick(m, nc, gated, lane, fu, t, v, work):  # pragma: no cover - compil
             lane[wv + c] = v
             c += 1
             lane[L_COUNT] = float(c)
-            if c == nc:
-                agree, _ = _candidate(m, nc, lane, work)
-                if agree:
-                    for j in range(m):
-                        x[j] = work[j]
-                    for j in range(k2):
-                        p[j] = work[3 + j]
-                    lane[L_COUNT] = 0.0
-                    lane[L_TACC] = t
-                    return v, True
+            if c == nc and _candidate(m, nc, lane, work):
+                for j in range(m):
+                    lane[L_X + j] = work[j]
+                for j in range(k2):
+                    lane[L_P + j] = work[3 + j]
+                lane[L_COUNT] = 0.0
+                lane[L_TACC] = t
+                return v, True
     for j in range(m):
-        x[j] = xp[j]
+        lane[L_X + j] = lane[L_XPR + j]
     for j in range(k2):
-        p[j] = pp[j]
-    return xp[0], False
+        lane[L_P + j] = lane[L_PPR + j]
+    return lane[L_XPR], False
 
 
 @njit(cache=True, nogil=True)

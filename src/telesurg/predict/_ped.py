@@ -30,6 +30,7 @@ The position stream is handled by :class:`PEDPositionPredictor`.
 from __future__ import annotations
 
 import math
+import sys
 from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any
@@ -315,6 +316,90 @@ class PEDForcePredictor(Predictor):
         self._t = t_s
         return out.copy()
 
+    def _run_compiled(self, received: np.ndarray, arrived: np.ndarray, t: np.ndarray,
+                      aux: np.ndarray | None) -> np.ndarray:
+        """The whole stream through the compiled kernel, from the state :meth:`reset` left.
+
+        Equals calling :meth:`step` for every tick (``received[i]`` where
+        ``arrived[i]``, else None; ``aux[i]``) bit for bit.  Leaves the
+        predictor's step state as reset left it.
+
+        Parameters
+        ----------
+        received : ndarray, shape (n, 3)
+            Received samples; read only where ``arrived``.
+        arrived : ndarray of bool, shape (n,)
+        t : ndarray, shape (n,)
+            Tick times, seconds (the first is the ``t0_s`` given to :meth:`reset`).
+        aux : ndarray, shape (n,) or (n, k), or None
+            The depth (``aux[i, 0]``, or ``aux[i]`` for a 1-D array) known at
+            each tick; None, or a non-finite value, leaves the depth unchanged.
+
+        Returns
+        -------
+        ndarray, shape (n, 3)
+            The rendered value at each tick.
+
+        Raises
+        ------
+        NotFittedError
+            If :meth:`reset` was not called first.
+        ConfigError
+            If the shapes disagree.
+
+        Notes
+        -----
+        The kernel (:func:`telesurg.predict._ped_force_kernel.ped_force_run`)
+        starts from the predictor's current step state, which is the state
+        :meth:`reset` left unless :meth:`step` was called since.
+        """
+        if not self._ready:
+            raise not_ready(type(self).__name__)
+        from telesurg.predict._ped_force_kernel import ped_force_run
+
+        owner = type(self).__name__
+        rec = np.ascontiguousarray(received, dtype=np.float64)
+        got = np.ascontiguousarray(arrived, dtype=np.bool_)
+        times = np.ascontiguousarray(t, dtype=np.float64)
+        n = times.shape[0] if times.ndim == 1 else -1
+        if n < 0 or rec.shape != (n, 3) or got.shape != (n,):
+            raise ConfigError(f"{owner}: expected received (n, 3), arrived (n,) and t (n,), got shapes "
+                              f"{rec.shape}, {got.shape} and {times.shape}")
+        if aux is None:
+            depth = np.full(n, np.nan)
+        else:
+            a = np.asarray(aux, dtype=np.float64)
+            if a.shape[:1] != (n,) or a.ndim not in (1, 2) or (a.ndim == 2 and a.shape[1] < 1):
+                raise ConfigError(f"{owner}: aux must have shape ({n},) or ({n}, k >= 1), got {a.shape}")
+            depth = np.ascontiguousarray(a if a.ndim == 1 else a[:, 0])
+        boxes = self._boxes
+        lo, hi, centre, sd = (np.array([getattr(bx, k) for bx in boxes], dtype=np.float64).reshape(-1, 3)
+                              for k in ("lo", "hi", "centre", "sd"))
+        k_conf = self._n_confirm
+        pending = np.zeros((3, k_conf))
+        n_pending = np.zeros(3, dtype=np.int64)
+        for j, w in enumerate(self._pending):
+            pending[j, : len(w)] = w
+            n_pending[j] = len(w)
+        cand = self._cand
+        m = self._reg.matrices
+        out = np.empty((n, 3))
+        ped_force_run(
+            rec, got, times, depth,
+            np.array(self._f, dtype=np.float64), float(self._z), self._z_anchor is not None,
+            0.0 if self._z_anchor is None else float(self._z_anchor), pending, n_pending,
+            float(self._alt_fz), float(self._alt_until_s), int(self._n_received), int(self._n_rejected),
+            float(self._rate), float(self._t_fz),
+            cand is not None, 0.0 if cand is None else float(cand[0]), 0.0 if cand is None else float(cand[1]),
+            self._gate, self._noise, k_conf, self._drop, float(self.revert_window_s), self._range,
+            float(_EPS_PRIOR[0]), float(_EPS_PRIOR[1]), float(_MIN_RISE_N), float(_RATE_WEIGHT), float(MAX_ABS),
+            sys.version_info >= (3, 12),  # CPython 3.12 made sum() of floats compensated (used by _agree)
+            lo, hi, centre, sd,
+            m.log_norm, m.mu_in, m.prec_chol, m.A, m.b, m.cov_cond,
+            out,
+        )
+        return out
+
 
 #: Outcomes of :meth:`PEDForcePredictor._breakthrough`.
 REJECT, CANDIDATE, ACCEPT = 0, 1, 2
@@ -592,3 +677,45 @@ class PEDPositionPredictor(Predictor):
             self._z_pred += v * dt
         out[2] = self._z_pred
         return out
+
+    def _run_compiled(self, received: np.ndarray, arrived: np.ndarray, t: np.ndarray,
+                      aux: np.ndarray | None) -> np.ndarray | None:
+        """The whole stream through the compiled kernel, from the state :meth:`reset` left.
+
+        Equals calling :meth:`step` for every tick (``received[i]`` where
+        ``arrived[i]``, else None; ``aux[i]``) bit for bit
+        (:mod:`telesurg.predict._ped_position_kernel`).  Returns None when the
+        inner filter has no compiled kernel (a ``ca`` or damped model): run
+        step by step then.  Leaves the step state as :meth:`reset` left it.
+        """
+        if not self._ready:
+            raise not_ready(type(self).__name__)
+        key = self._kf._batch_key()
+        if key is None or key[1] != 2:
+            return None
+        from telesurg.predict._ped_position_kernel import ped_position_run
+
+        n = len(t)
+        cols = np.full((n, 2), np.nan)
+        if aux is not None:
+            a = np.asarray(aux, dtype=np.float64).reshape(n, -1)
+            cols[:, : min(2, a.shape[1])] = a[:, :2]
+        lanes = np.array([self._kf._lane_spec(f) for f in range(3)], dtype=np.float64)
+        out = np.empty((n, 3))
+        lo_mm, hi_mm = self.model.depth_range_mm_
+        v1 = _matrices(self._vel)
+        v2 = _matrices(self._vel_f)
+        ped_position_run(
+            np.ascontiguousarray(received, dtype=np.float64), np.ascontiguousarray(arrived, dtype=np.bool_),
+            np.ascontiguousarray(t, dtype=np.float64), np.ascontiguousarray(cols[:, 0]),
+            np.ascontiguousarray(cols[:, 1]), aux is not None, lanes, int(key[2]), float(self._z_pred),
+            float(self._t), self._w, float(lo_mm), float(hi_mm), BREAKTHROUGH_DROP_N, BREAKTHROUGH_WINDOW,
+            PLUNGE_S, CONSISTENCY_SD, self._cons_alpha, v1, v2, out,
+        )
+        return out
+
+
+def _matrices(reg: Any) -> tuple[np.ndarray, ...]:
+    """A GMR regressor's matrices in :func:`telesurg.model._kernels.gmr_one`'s argument order."""
+    m = reg.matrices
+    return (m.log_norm, m.mu_in, m.prec_chol, m.A, m.b, m.cov_cond)

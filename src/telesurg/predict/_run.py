@@ -84,11 +84,7 @@ def run_stream(
         raise ConfigError(f"run_stream: t_s must have shape ({n},) like the stream, got {t.shape}")
     if n and not (np.all(np.isfinite(t)) and np.all(np.diff(t) >= 0.0)):
         raise ConfigError("run_stream: t_s must be finite and non-decreasing")
-    aux_rows: np.ndarray | None = None
-    if aux is not None:
-        aux_rows = np.asarray(aux, dtype=np.float64)
-        if aux_rows.ndim not in (1, 2) or aux_rows.shape[0] != n:
-            raise ConfigError(f"run_stream: aux must have shape ({n},) or ({n}, k), got {aux_rows.shape}")
+    aux_rows = None if aux is None else _check_aux(np.asarray(aux, dtype=np.float64), n, "run_stream")
     out = np.empty((n, d))
     if n == 0:
         return out
@@ -110,6 +106,12 @@ def run_stream(
     return out
 
 
+def _check_aux(aux: np.ndarray, n: int, owner: str) -> np.ndarray:
+    if aux.ndim not in (1, 2) or aux.shape[0] != n:
+        raise ConfigError(f"{owner}: aux must have shape ({n},) or ({n}, k), got {aux.shape}")
+    return aux
+
+
 #: Default number of lanes (one field of one stream with one parameter setting) per numpy pass.
 MAX_LANES = 1024
 
@@ -121,13 +123,16 @@ def run_batch(
     y0: Sequence[ArrayLike] | None = None,
     *,
     max_lanes: int = MAX_LANES,
+    aux: Sequence[ArrayLike | None] | None = None,
 ) -> list[np.ndarray]:
-    """:func:`run_stream` on many streams at once, vectorised over streams and fields.
+    """:func:`run_stream` on many streams at once, through the compiled kernels.
 
-    The result equals ``[run_stream(predictor, s, t_s[:len(s)], y0=y0[i]) ...]``
-    exactly (the vectorised kernels repeat the per-step arithmetic term for
-    term); a predictor without a vectorised kernel (e.g. one using ``aux``) is
-    run with :func:`run_stream`.  Leaves ``predictor`` reset for the last stream.
+    The result equals ``[run_stream(predictor, s, t_s[:len(s)], aux=aux[i], y0=y0[i]) ...]``
+    exactly (the kernels repeat the per-step arithmetic operation for
+    operation): the baselines run as lanes (one field of one stream each),
+    PED's predictors stream by stream (:meth:`Predictor._run_compiled`); a
+    predictor or configuration without a kernel is run with
+    :func:`run_stream`.  Leaves ``predictor`` reset for the last stream.
 
     Parameters
     ----------
@@ -139,13 +144,16 @@ def run_batch(
     y0 : sequence of array_like, optional
         Start value per stream; default :func:`start_value` of each.
     max_lanes : int, default 1024
-        Lanes per numpy pass (memory is about ``24 * n_max * max_lanes`` bytes).
+        Lanes per kernel call (memory is about ``24 * n_max * max_lanes`` bytes).
+    aux : sequence of array_like or None, optional
+        Side information per stream (``aux`` of :func:`run_stream`); the
+        baselines ignore it.
 
     Returns
     -------
     list of ndarray, shape (n_i, d_i) each
     """
-    return _run_lanes([predictor], streams, t_s, y0, max_lanes)[0]
+    return _run_lanes([predictor], streams, t_s, y0, max_lanes, aux=aux)[0]
 
 
 def _run_lanes(
@@ -158,8 +166,8 @@ def _run_lanes(
 ) -> list[list[np.ndarray]]:
     """Every predictor on every stream; result ``[p][s]`` of shape (n_s, d_s).
 
-    ``aux[s]`` is passed to :func:`run_stream` for predictors without a
-    batch kernel (those that use side information, e.g. PED).
+    ``aux[s]`` goes to the predictors without lanes (those that use side
+    information, e.g. PED).
     """
     for p in predictors:
         if not isinstance(p, Predictor):
@@ -197,7 +205,10 @@ def _run_lanes(
             p.reset(starts[si], float(t[0]))
             key = p._batch_key()
             if key is None:
-                results[pi][si] = run_stream(p, s, t[:n], aux=None if aux is None else aux[si], y0=starts[si])
+                a = None if aux is None else aux[si]
+                a = None if a is None else _check_aux(np.asarray(a, dtype=np.float64), n, "run_batch")
+                rec = p._run_compiled(recs[si], np.asarray(s.arrived, dtype=bool), t[:n], a)
+                results[pi][si] = rec if rec is not None else run_stream(p, s, t[:n], aux=a, y0=starts[si])
                 continue
             for f in range(rec.shape[1]):
                 groups[(type(p), key)].append((pi, si, f, p._lane_spec(f)))
