@@ -6,6 +6,9 @@ Each figure is printed next to a named baseline measured in the same run:
   expert insertion at 12 % bitflip errors and 10 % Bernoulli loss, one
   ``step`` per 1 kHz tick), median and p99 over ticks, as a ratio to the
   zero-order hold (``hold``), the cheapest possible receiver;
+* the same per-sample cost through the compiled kernels that the
+  experiments and the tuning run (:func:`telesurg.predict.run_batch`), as a
+  ratio to the same predictor's ``step``;
 * wall time of a transmission configuration (default: the full grid) on
   ``--workers`` local processes, as a ratio to the smoke configuration the
   tests use, run serially in the same session.
@@ -34,6 +37,7 @@ from telesurg.experiments import (
 from telesurg.experiments._protocol import build_predictor
 from telesurg.experiments._replay import REPLAY_PARAMS
 from telesurg.model import ExpertModel
+from telesurg.predict import run_batch
 from telesurg.sim import generate_demonstrations
 
 
@@ -55,11 +59,25 @@ def per_sample_us(pred, imp, t: np.ndarray, aux: np.ndarray | None) -> np.ndarra
     return out / 1e3
 
 
+def compiled_us(pred, imp, t: np.ndarray, aux: np.ndarray | None, n_streams: int = 16) -> float:
+    """Microseconds per sample of :func:`run_batch` on ``n_streams`` copies of one stream (best of 5)."""
+    streams = [imp] * n_streams
+    auxes = [aux] * n_streams if aux is not None else None
+    run_batch(pred, streams[:1], t, aux=auxes[:1] if auxes else None)  # compile / load the kernels
+    best = np.inf
+    for _ in range(5):
+        t0 = time.perf_counter()
+        run_batch(pred, streams, t, aux=auxes)
+        best = min(best, time.perf_counter() - t0)
+    return best / (n_streams * len(t)) * 1e6
+
+
 def bench_predictors() -> None:
     demos = generate_demonstrations(10, np.random.default_rng(2013))
     model = ExpertModel().fit(demos[:9])
     model.warm_up()
     streams = streams_from_demo(demos[9])
+    compiled: dict[str, dict[str, tuple[float, float]]] = {}
     print("cost per predicted sample (µs), held-out expert insertion, 12% bitflip errors, 10% loss")
     print(f"  {'stream':10s}{'predictor':12s}{'median':>9s}{'p99':>9s}{'× hold':>9s}")
     for kind, s in streams.items():
@@ -73,6 +91,14 @@ def bench_predictors() -> None:
             us = per_sample_us(pred, imp, s.t_s, s.aux if name == "ped" else None)
             med[name] = float(np.median(us))
             print(f"  {kind:10s}{name:12s}{med[name]:9.2f}{np.percentile(us, 99):9.2f}{med[name] / med['hold']:9.1f}")
+        compiled[kind] = {name: (compiled_us(build_predictor(name, kind, params, model), imp, s.t_s,
+                                             s.aux if name == "ped" else None), med[name]) for name in PREDICTORS}
+    print("\nthe same streams through the compiled kernels (run_batch: what experiments and tuning run),"
+          " µs per sample, best of 5 runs of 16 streams,\nas a ratio to the same predictor's step() median above")
+    print(f"  {'stream':10s}{'predictor':12s}{'compiled':>9s}{'step/comp':>10s}")
+    for kind, rows in compiled.items():
+        for name, (us, step_us) in rows.items():
+            print(f"  {kind:10s}{name:12s}{us:9.3f}{step_us / us:10.1f}")
 
 
 def bench_grid(grid: str, workers: int, seeds: int | None) -> None:
