@@ -90,7 +90,7 @@ def test_with_unknown_depths(expert_model: ExpertModel, held_out_demos: DemoSet,
 
 PARAMS = {
     "strict_gate": dict(gate_sigma=3.0, n_confirm=2, box_coverage=0.9),
-    "loose": dict(gate_sigma=5.0, noise_N=0.3, n_confirm=1, drop_min_N=3.0, revert_window_s=0.05,
+    "loose": dict(gate_sigma=5.0, noise_N=0.3, n_confirm=2, drop_min_N=3.0, revert_window_s=0.05,
                   corruption_range_N=40.0, puncture_margin_mm=2.0),
 }
 
@@ -144,6 +144,7 @@ def test_one_dimensional_aux_is_the_depth(expert_model: ExpertModel, held_out_de
     two_d = _compiled(pred, imp.received, imp.arrived, s.t_s, s.aux, s.truth[0])
     one_d = _compiled(pred, imp.received, imp.arrived, s.t_s, s.aux[:, 0], s.truth[0])
     assert np.array_equal(one_d, two_d)
+    assert np.array_equal(run_stream(pred, imp, s.t_s, aux=s.aux[:, 0], y0=s.truth[0]), two_d)  # step path too
 
 
 def test_leaves_the_reset_state(expert_model: ExpertModel, held_out_demos: DemoSet) -> None:

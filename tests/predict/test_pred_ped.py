@@ -106,6 +106,10 @@ def test_bad_parameters(expert_model: ExpertModel) -> None:
         PEDForcePredictor(expert_model, gate_sigma=-1.0).reset(np.zeros(3), 0.0)
     with pytest.raises(ConfigError, match="3 fields"):
         PEDForcePredictor(expert_model).reset(np.zeros(6), 0.0)
+    with pytest.raises(ConfigError, match="n_confirm must be >= 2"):
+        PEDForcePredictor(expert_model, n_confirm=1).reset(np.zeros(3), 0.0)
+    with pytest.raises(ConfigError, match="revert_window_s must be >= 0"):
+        PEDForcePredictor(expert_model, revert_window_s=-0.1).reset(np.zeros(3), 0.0)
     with pytest.raises(ConfigError, match="fitted ExpertModel"):
         PEDForcePredictor(ExpertModel()).reset(np.zeros(3), 0.0)
     with pytest.raises(ConfigError, match="filter_params"):

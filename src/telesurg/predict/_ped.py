@@ -40,7 +40,17 @@ import numpy as np
 from telesurg.errors import ConfigError
 from telesurg.model import ExpertModel
 from telesurg.model._transition import FORCE_STEP_GIVEN
-from telesurg.predict._base import MAX_ABS, Predictor, as_values, check_name, check_start, integer, not_ready, positive
+from telesurg.predict._base import (
+    MAX_ABS,
+    Predictor,
+    as_values,
+    check_name,
+    check_start,
+    integer,
+    non_negative,
+    not_ready,
+    positive,
+)
 
 __all__ = ["PEDForcePredictor"]
 
@@ -60,7 +70,7 @@ class PEDForcePredictor(Predictor):
         Standard deviation added to the model's predictive spread (sensor
         noise and the receiver's quantisation), newtons.
     n_confirm : int, default 3
-        Consecutive rejected samples that agree with their mean within
+        (>= 2) Consecutive rejected samples that agree with their mean within
         ``gate_sigma * noise_N * sqrt(2)`` are accepted as a real change.
     drop_min_N : float, default 5.0
         Smallest fall of ``fz`` treated as a candidate puncture.
@@ -120,7 +130,8 @@ class PEDForcePredictor(Predictor):
         check_name(owner, self.name)
         self._gate = positive(owner, "gate_sigma", self.gate_sigma)
         self._noise = positive(owner, "noise_N", self.noise_N)
-        self._n_confirm = integer(owner, "n_confirm", self.n_confirm, 1)
+        self._n_confirm = integer(owner, "n_confirm", self.n_confirm, 2)  # 1 would accept every sample
+        self._revert = non_negative(owner, "revert_window_s", self.revert_window_s)
         self._drop = positive(owner, "drop_min_N", self.drop_min_N)
         margin = positive(owner, "puncture_margin_mm", self.puncture_margin_mm)
         if not isinstance(self.model, ExpertModel) or "force_step" not in getattr(self.model, "signals_", {}):
@@ -265,7 +276,7 @@ class PEDForcePredictor(Predictor):
                     ok = verdict == ACCEPT
                     if ok:  # keep the level before the drop as the other hypothesis for a while
                         self._alt_fz = f[2]
-                        self._alt_until_s = t_s + self.revert_window_s
+                        self._alt_until_s = t_s + self._revert
                 elif not ok and j == 2 and t_s <= self._alt_until_s and abs(v - self._alt_fz) <= self._gate * sd:
                     # samples resume at the level before an accepted drop: the drop was a corruption
                     ok = True
@@ -391,7 +402,7 @@ class PEDForcePredictor(Predictor):
             float(self._alt_fz), float(self._alt_until_s), int(self._n_received), int(self._n_rejected),
             float(self._rate), float(self._t_fz),
             cand is not None, 0.0 if cand is None else float(cand[0]), 0.0 if cand is None else float(cand[1]),
-            self._gate, self._noise, k_conf, self._drop, float(self.revert_window_s), self._range,
+            self._gate, self._noise, k_conf, self._drop, self._revert, self._range,
             float(_EPS_PRIOR[0]), float(_EPS_PRIOR[1]), float(_MIN_RISE_N), float(_RATE_WEIGHT), float(MAX_ABS),
             sys.version_info >= (3, 12),  # CPython 3.12 made sum() of floats compensated (used by _agree)
             lo, hi, centre, sd,

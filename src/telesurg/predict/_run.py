@@ -85,6 +85,8 @@ def run_stream(
     if n and not (np.all(np.isfinite(t)) and np.all(np.diff(t) >= 0.0)):
         raise ConfigError("run_stream: t_s must be finite and non-decreasing")
     aux_rows = None if aux is None else _check_aux(np.asarray(aux, dtype=np.float64), n, "run_stream")
+    if aux_rows is not None and aux_rows.ndim == 1:
+        aux_rows = aux_rows[:, None]  # one value per tick: step gets a (1,) array
     out = np.empty((n, d))
     if n == 0:
         return out
