@@ -208,8 +208,12 @@ def demo(
     seed: Annotated[int, typer.Option(help="Seed of the synthetic data.")] = 2013,
     kmax: Annotated[int, typer.Option(min=1, help="Largest K tried by BIC.")] = 10,
     experiments: Annotated[
-        str, typer.Option(help="Size of the experiment runs in the report: quick, smoke or none.")
+        str, typer.Option(help="Size of the experiment runs in the report: quick, full (the paper's: every "
+                               "grid at 20 seeds, the 15 x 5 study; minutes on 2 cores), smoke or none.")
     ] = "quick",
+    workers: Annotated[
+        int | None, typer.Option(min=1, help="Local worker processes for --experiments full (default: CPUs).")
+    ] = None,
     as_json: JsonOpt = False,
 ) -> None:
     """The main job: generate → fit → figures → experiments → report.html, on the built-in synthetic data."""
@@ -218,8 +222,8 @@ def demo(
     from telesurg.report import Section, model_figures, model_section, write_html
     from telesurg.sim import generate_demonstrations
 
-    if experiments not in ("quick", "smoke", "none"):
-        raise CliError(f"--experiments must be quick, smoke or none, found {experiments!r}")
+    if experiments not in ("quick", "full", "smoke", "none"):
+        raise CliError(f"--experiments must be quick, full, smoke or none, found {experiments!r}")
     out.mkdir(parents=True, exist_ok=True)
     timings: dict[str, float] = {}
     sections = []
@@ -249,7 +253,7 @@ def demo(
         )
         sections = [data_sec, model_section(model, figs, out)]
         if experiments != "none":
-            sections += _demo_experiments(experiments, out, seed, st, timings, extra)
+            sections += _demo_experiments(experiments, out, seed, st, timings, extra, workers)
         report = write_html(out / "report.html", "telesurg report", sections, intro=intro)
     summary = {
         "out": str(out),
@@ -270,13 +274,17 @@ def demo(
 
 
 def _demo_experiments(
-    size: str, out: Path, seed: int, st: Callable[[str], None], timings: dict[str, float], extra: dict[str, Any]
+    size: str, out: Path, seed: int, st: Callable[[str], None], timings: dict[str, float], extra: dict[str, Any],
+    workers: int | None = None,
 ) -> list[Any]:
     """Experiments 1 and 2 and the delay sweep at the demo's size, as report sections."""
+    import os
+
     from telesurg.experiments import (
         AssistanceConfig,
         DelayConfig,
         TransmissionConfig,
+        make_executor,
         run_assistance,
         run_delay,
         run_transmission,
@@ -284,24 +292,31 @@ def _demo_experiments(
     from telesurg.report import assistance_section, delay_section, transmission_section
 
     quick = size == "quick"
+    full = size == "full"
+    ex = make_executor(workers or os.cpu_count() or 1) if full else None
     sections = []
     st("experiment 1: transmission errors and loss")
     t0 = time.perf_counter()
-    tcfg = TransmissionConfig.quick() if quick else TransmissionConfig.smoke()
-    tres = run_transmission(tcfg, seed)
+    tcfg = TransmissionConfig() if full else TransmissionConfig.quick() if quick else TransmissionConfig.smoke()
+    tres = run_transmission(tcfg, seed, executor=ex)
     timings["transmission_s"] = time.perf_counter() - t0
     sections.append(transmission_section(tres, out))
     extra["average_case"] = tres.to_dict().get("average_case")
     st("delay sweep")
     t0 = time.perf_counter()
-    dcfg = DelayConfig.smoke() if not quick else DelayConfig(seeds=2)
-    sections.append(delay_section(run_delay(dcfg, seed), out))
+    dcfg = DelayConfig() if full else DelayConfig(seeds=2) if quick else DelayConfig.smoke()
+    sections.append(delay_section(run_delay(dcfg, seed, executor=ex), out))
     timings["delay_s"] = time.perf_counter() - t0
     st("experiment 2: haptic assistance")
     t0 = time.perf_counter()
     # 15 participants x 1 trial keeps the demo to minutes; `telesurg experiment assistance` runs the full 15 x 5
-    acfg = AssistanceConfig(participants=15, trials=1, seed=seed) if quick else AssistanceConfig.smoke()
-    ares = run_assistance(acfg)
+    if full:
+        acfg = AssistanceConfig(seed=seed)
+    elif quick:
+        acfg = AssistanceConfig(participants=15, trials=1, seed=seed)
+    else:
+        acfg = AssistanceConfig.smoke()
+    ares = run_assistance(acfg, executor=ex)
     timings["assistance_s"] = time.perf_counter() - t0
     sections.append(assistance_section(ares, out))
     extra["assistance_means"] = ares.to_dict().get("means")
