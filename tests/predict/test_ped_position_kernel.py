@@ -53,7 +53,7 @@ def test_position_kernel_equals_step_path(expert_model: ExpertModel, position, c
     s = position
     imp = with_handshake(impair(s.truth, CONFIGS[config], np.random.default_rng(seed)), s.truth)
     for params, aux in [(FILTER, s.aux), ({**FILTER, "n_confirm": 2}, s.aux), (FILTER, s.aux[:, :1]),
-                        (FILTER, None)]:
+                        (FILTER, None), ({**FILTER, "tau_s": 0.03}, s.aux)]:
         pred = PEDPositionPredictor(expert_model, filter_params=params)
         ref = run_stream(pred, imp, s.t_s, aux=aux)
         got = run_batch(pred, [imp], s.t_s, aux=[aux])[0]
@@ -73,7 +73,7 @@ def test_the_kernel_runs_the_expert_term(expert_model: ExpertModel, position) ->
 def test_a_filter_without_a_kernel_runs_step_by_step(expert_model: ExpertModel, position) -> None:
     s = position
     imp = impair(s.truth, CONFIGS["noise_bernoulli"], np.random.default_rng(0))
-    pred = PEDPositionPredictor(expert_model, filter_params={**FILTER, "tau_s": 0.05})
+    pred = PEDPositionPredictor(expert_model, filter_params={**FILTER, "model": "ca", "q": 1e7})
     pred.reset(s.truth[0], float(s.t_s[0]))
     assert pred._run_compiled(imp.received, imp.arrived, s.t_s, s.aux) is None
     np.testing.assert_array_equal(run_batch(pred, [imp], s.t_s, aux=[s.aux])[0],

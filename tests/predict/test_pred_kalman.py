@@ -237,3 +237,24 @@ def test_damped_cv_matches_the_integrated_ornstein_uhlenbeck_closed_form(dt: flo
     np.testing.assert_allclose(F, F_exact, rtol=1e-10, atol=1e-300)
     # the closed form itself cancels for small dt / tau: compare to its own precision there
     np.testing.assert_allclose(Q, Q_exact, rtol=1e-9 if dt > 0.01 else 1e-6)
+
+
+@pytest.mark.parametrize("h", [1e-9, 1e-4, 0.3, 0.999, 1.0, 1.001, 3.0])  # larger h: the test above (exact)
+def test_damped_cv_closed_form_matches_van_loan_on_both_sides_of_the_series_switch(h: float) -> None:
+    """The cv damped model's closed form (a series below dt / tau = 1) against the matrix exponential.
+
+    (Van Loan's augmented exponential without sub-steps is itself inaccurate for dt >> tau.)
+    """
+    tau = 0.05
+    dt = h * tau
+    A = np.array([[0.0, 1.0], [0.0, -1.0 / tau]])
+    M = np.zeros((4, 4))
+    M[:2, :2] = -A
+    M[1, 3] = 1.0
+    M[2:, 2:] = A.T
+    E = expm(M * dt)
+    F_ref = E[2:, 2:].T
+    Q_ref = F_ref @ E[:2, 2:]
+    F, Q = kinematic_transition("cv", dt, tau_s=tau)
+    np.testing.assert_allclose(F, F_ref, rtol=1e-10, atol=1e-300)  # expm itself loses digits at large h
+    np.testing.assert_allclose(Q, (Q_ref + Q_ref.T) / 2, rtol=1e-9 if h > 1e-6 else 1e-6, atol=1e-300)

@@ -18,10 +18,13 @@ Over ``dt`` (Bar-Shalom, Li & Kirubarajan 2001, sec. 6.2-6.3)::
 
 With ``tau_s`` the highest derivative is instead a first-order Gauss-Markov
 process with correlation time ``tau_s`` (``"cv"``: integrated Ornstein-Uhlenbeck
-velocity; ``"ca"``: the Singer acceleration model), and ``F``, ``Q`` come from
-the matrix exponential (Van Loan 1978; on a sub-step of at most ``tau_s``,
-then doubled, so long gaps do not overflow).  A damped velocity stops a long gap's
-extrapolation from running away; ``tau_s=None`` is the paper-style model.
+velocity, closed form in :func:`telesurg.predict._kalman_kernel.transition_entries`;
+``"ca"``: the Singer acceleration model, ``F`` and ``Q`` from the matrix
+exponential -- Van Loan 1978, on a sub-step of at most ``tau_s``, then doubled,
+so long gaps do not overflow).  A damped velocity stops a long gap's
+extrapolation from running away (at most ``v tau`` ahead): an operator who
+loses the picture slows down, which a constant velocity does not foresee.
+``tau_s=None`` is the paper-style model.
 
 Every tick runs the prediction (ticks may be skipped: ``dt`` is the time since
 the previous step); a usable measurement then updates the state with the
@@ -102,24 +105,20 @@ def kinematic_transition(model: str, dt_s: float, tau_s: float | None = None) ->
 
 
 def _transition(model: str, dt: float, tau_s: float | None) -> tuple[np.ndarray, np.ndarray]:
-    if tau_s is None:
-        # products, not powers: the compiled kernels (_kalman_kernel.transition_entries) repeat these
-        # operations exactly, and x**3 is not bit-identical to x * x * x
-        dt2 = dt * dt / 2.0
-        dt3 = dt * dt * dt
-        if model == "cv":
-            F = np.array([[1.0, dt], [0.0, 1.0]])
-            Q = np.array([[dt3 / 3.0, dt2], [dt2, dt]])
-        else:
-            dt4 = dt * dt * dt * dt / 8.0
-            F = np.array([[1.0, dt, dt2], [0.0, 1.0, dt], [0.0, 0.0, 1.0]])
-            Q = np.array(
-                [
-                    [dt * dt * dt * dt * dt / 20.0, dt4, dt3 / 6.0],
-                    [dt4, dt3 / 3.0, dt2],
-                    [dt3 / 6.0, dt2, dt],
-                ]
-            )
+    if tau_s is None or model == "cv":
+        # the closed forms, from the compiled kernels' one implementation (bit-identical in both paths)
+        from ._kalman_kernel import transition_entries
+
+        m = MODELS[model]
+        fu = np.empty(11)
+        transition_entries(m, float(dt), 0.0 if tau_s is None else float(tau_s), fu)
+        nf = m * (m + 1) // 2 - 1
+        F = np.zeros((m, m))
+        Q = np.zeros((m, m))
+        iu = np.triu_indices(m)
+        F[iu] = np.concatenate([[1.0], fu[:nf]])
+        Q[iu] = fu[nf : nf + m * (m + 1) // 2]
+        Q = Q + np.triu(Q, 1).T
         return F, Q
     m = MODELS[model]
     A = np.diag(np.ones(m - 1), 1)
@@ -610,8 +609,8 @@ class KalmanPredictor(Predictor):
         return 0, False
 
     def _batch_key(self) -> tuple[object, ...] | None:
-        if self._tau is not None:
-            return None  # the damped models' transition needs expm: run step by step
+        if self._tau is not None and self._m == 3:
+            return None  # the Singer model's transition needs expm: run step by step
         nc, gated = self._kernel_window()
         return ("kalman", self._m, nc, gated)
 
@@ -633,6 +632,7 @@ class KalmanPredictor(Predictor):
         row[kk.L_TACC] = self._tacc[field]
         window = self._cand[field]
         row[kk.L_COUNT] = float(len(window))
+        row[kk.L_TAU] = 0.0 if self._tau is None else self._tau
         for j, (tw, vw) in enumerate(window):
             row[kk.L_WINDOW + j] = tw
             row[kk.L_WINDOW + nc + j] = vw

@@ -11,9 +11,11 @@ check it).  They are what :func:`~telesurg.predict.run_batch` and
 :func:`~telesurg.predict.tune` run: a few tens of nanoseconds per lane and
 tick instead of microseconds.
 
-Only the white-noise models (``tau_s=None``) have a kernel; their transition
-entries are the closed forms of :func:`~telesurg.predict._kalman._transition`,
-written with the same operations.
+The white-noise models and the damped constant-velocity model (``tau_s``
+with ``"cv"``) have a kernel; :func:`transition_entries` is the one
+implementation of their transition entries, called by the per-step path too.
+The damped constant-acceleration (Singer) model needs a matrix exponential and
+runs step by step.
 
 A lane's state is one float64 row (layout ``L_*`` below), so that
 :func:`gated_tick` can also drive the filter inside another kernel (PED's
@@ -23,6 +25,8 @@ cache does not notice edits to other modules a cached kernel calls into).
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 from numba import njit
 
@@ -31,8 +35,8 @@ __all__ = ["L_SIZE", "gated_tick", "kalman_lanes", "linear_lanes", "transition_e
 MAX_ABS = 1e100  # as telesurg.predict._base.MAX_ABS (kept literal: no cross-module constant in a kernel)
 
 # Layout of a lane's state row.  State x (up to 3), covariance upper triangle P (up to 6), their
-# prior at the current tick, parameters, the time of the last accepted value, and the window of
-# rejected values (count, then n_confirm times, then n_confirm values).
+# prior at the current tick, parameters, the time of the last accepted value, the window's count,
+# the damping time, and the window of rejected values (n_confirm times, then n_confirm values).
 L_X = 0
 L_P = 3
 L_XPR = 9
@@ -46,7 +50,8 @@ L_AGREE2 = 23
 L_REINIT = 24
 L_TACC = 25
 L_COUNT = 26
-L_WINDOW = 27
+L_TAU = 27  # velocity correlation time of the damped cv model, seconds (0: white-noise model)
+L_WINDOW = 28
 
 
 def L_SIZE(n_confirm: int) -> int:
@@ -55,18 +60,57 @@ def L_SIZE(n_confirm: int) -> int:
 
 
 @njit(cache=True, nogil=True)
-def transition_entries(m, dt, fu):  # pragma: no cover - compiled
+def _ou_q00(h):  # pragma: no cover - compiled
+    """Position variance of the integrated Ornstein-Uhlenbeck velocity over ``h = dt / tau``, in units of ``tau^3``.
+
+    ``h - 2 (1 - e^-h) + (1 - e^-2h) / 2``, which cancels to ``h^3 / 3`` for a
+    small ``h``: there the series ``sum_k (-1)^(k+1) (2^(k-1) - 2) h^k / k!``
+    (k >= 3, to k = 26) is used instead.
+    """
+    if h >= 1.0:
+        return h + 2.0 * math.expm1(-h) - 0.5 * math.expm1(-2.0 * h)
+    term = h * h * h / 6.0  # h^k / k!
+    pow2 = 4.0  # 2^(k-1)
+    sign = 1.0
+    total = 0.0
+    for k in range(3, 27):
+        total += sign * (pow2 - 2.0) * term
+        term = term * h / (k + 1)
+        pow2 *= 2.0
+        sign = -sign
+    return total
+
+
+@njit(cache=True, nogil=True)
+def transition_entries(m, dt, tau, fu):  # pragma: no cover - compiled
     """``F`` (upper triangle without ``F[0, 0]``) then unit ``Q`` (upper triangle) into ``fu``.
 
     cv: ``fu = [f01, f11, u00, u01, u11]``; ca: ``[f01, f02, f11, f12, f22,
-    u00, u01, u02, u11, u12, u22]`` (as ``_Discretisation``).
+    u00, u01, u02, u11, u12, u22]`` (as ``_Discretisation``).  ``tau > 0``
+    (cv only) is the damped velocity, an integrated Ornstein-Uhlenbeck process
+    ``dv = -v / tau dt + dW``::
+
+        F = [[1, tau a], [0, 1 - a]],   a = 1 - exp(-dt / tau)
+        Q = [[tau^3 q00(dt / tau), tau^2 a^2 / 2], [., tau (1 - exp(-2 dt / tau)) / 2]]
+
+    ``tau = 0`` is the white-noise model.  This is the one implementation of
+    these entries: the per-step path (``_kalman._transition``) calls it too.
     """
     if m == 2:
-        fu[0] = dt
-        fu[1] = 1.0
-        fu[2] = dt * dt * dt / 3.0
-        fu[3] = dt * dt / 2.0
-        fu[4] = dt
+        if tau > 0.0:
+            h = dt / tau
+            a = -math.expm1(-h)
+            fu[0] = tau * a
+            fu[1] = math.exp(-h)
+            fu[2] = tau * tau * tau * _ou_q00(h)
+            fu[3] = 0.5 * tau * tau * a * a
+            fu[4] = -0.5 * tau * math.expm1(-2.0 * h)
+        else:
+            fu[0] = dt
+            fu[1] = 1.0
+            fu[2] = dt * dt * dt / 3.0
+            fu[3] = dt * dt / 2.0
+            fu[4] = dt
     else:
         fu[0] = dt
         fu[1] = dt * dt / 2.0
@@ -195,7 +239,7 @@ def _candidate(m, nc, lane, work):  # pragma: no cover - compiled
     fu = work[18:29]
     agree = True
     for j in range(1, nc):
-        transition_entries(m, lane[wt + j] - lane[wt + j - 1], fu)
+        transition_entries(m, lane[wt + j] - lane[wt + j - 1], lane[L_TAU], fu)
         _predict(m, fu, work, 0, 3, q, work, 9, 12)
         S = work[12] + r
         e = lane[wv + j] - work[9]
@@ -276,7 +320,7 @@ def kalman_lanes(m, nc, gated, lanes, values, t, out):  # pragma: no cover - com
             else:
                 dt = 0.0
             if dt != dt_last:
-                transition_entries(m, dt, fu)
+                transition_entries(m, dt, lane[L_TAU], fu)
                 dt_last = dt
             y, _ = gated_tick(m, nc, gated, lane, fu, t_prev, values[j, i], work)
             out[j, i] = y

@@ -22,14 +22,14 @@ import numpy as np
 from numba import njit
 
 from telesurg.model._kernels import gmr_one
-from telesurg.predict._kalman_kernel import L_PPR, L_XPR, gated_tick, transition_entries
+from telesurg.predict._kalman_kernel import L_PPR, L_TAU, L_XPR, gated_tick, transition_entries
 
 __all__ = ["CALLEE_SOURCES", "ped_position_run"]
 
 #: SHA-256 (first 16 hex digits) of the modules whose compiled functions this kernel calls.
 CALLEE_SOURCES = {
     "telesurg/model/_kernels.py": "e2281657c83bc6bd",
-    "telesurg/predict/_kalman_kernel.py": "d58807544e40f895",
+    "telesurg/predict/_kalman_kernel.py": "945e8a94c4269241",
 }
 
 
@@ -114,7 +114,7 @@ def ped_position_run(received, arrived, t, contact_mm, fz_N, has_aux, lanes, nc,
         else:
             dtk = 0.0
         if dtk != dt_last:
-            transition_entries(2, dtk, fu)
+            transition_entries(2, dtk, lanes[0, L_TAU], fu)
             dt_last = dtk
         got = arrived[i]
         acc_z = False
