@@ -18,7 +18,11 @@ For every seed ``r``:
    impaired at the average-case channel (12 % error, 10 % Bernoulli loss),
    once per corruption mode (``bitflip``, ``noise``) and once without
    corruption (``none``, used by the error-free and delay cells); each cell
-   uses the values tuned for its mode.  PED's position predictor wraps the
+   uses the values tuned for its mode.  The gated filter's velocity damping
+   (``tau_s``, with ``q`` again) is tuned in a second stage on the same
+   streams through that channel *and* through Gilbert-Elliott bursts of
+   50 ms at the same rates (:func:`_tune_damping`: damping only matters in
+   gaps the Bernoulli channel does not make).  PED's position predictor wraps the
    gated filter with the gated baseline's tuned values, so the two differ
    only by the expert term.  PED's force predictor runs with its documented
    defaults (not tuned).
@@ -42,6 +46,8 @@ key                         used for
 ``(r, 2, kind, mode)``      the tuning channel (kind and mode as indices)
 ``(r, 3, operator, kind)``  every cell's channel (the same for all cells)
 ``(r, 4, operator, kind)``  the start of the timed outage
+``(r, 5, kind, mode)``      PED's own tuning channel (when its grid has a choice)
+``(r, 6, kind, mode)``      the damping stage's tuning channels
 =========================  ==============================================
 
 so a task's result depends only on its arguments, never on the worker that
@@ -141,6 +147,8 @@ GRIDS: dict[str, dict[str, dict[str, dict[str, list[Any]]]]] = {
             "ekf": {"q": [1e1, 1e3, 1e5, 1e7], "r": [1e-4, 1e-2, 1.0, 1e2]},
             "ekf_ca": {"q": [1e3, 1e5, 1e7, 1e9], "r": [1e-4, 1e-2, 1.0, 1e2]},
             "ekf_gated": {"q": [1e4, 1e5, 1e6, 1e7], "r": [1e-4, 1e-3, 1e-2], "gate": [3.0, 5.0, 10.0, 20.0]},
+            # stage 2 (see _tune_damping): the velocity's correlation time, s (None: undamped), and q again
+            "ekf_gated_damping": {"tau_s": [None, 0.005, 0.01, 0.02, 0.05, 0.1, 0.3], "q": [1e3, 1e4, 1e5, 1e6, 1e7]},
             # PED's weight of the expert's velocity, with the gated filter's tuned values inside (0: the gated
             # filter).  Fixed at 1 (the precision-weighted fusion): the term acts only after a breakthrough,
             # which the tuning channel's short Bernoulli gaps hardly cover (tuned on them, the weight came
@@ -153,6 +161,7 @@ GRIDS: dict[str, dict[str, dict[str, dict[str, list[Any]]]]] = {
             "ekf_ca": {"q": [1e3, 1e5, 1e7, 1e9], "r": [1e-3, 1e-1, 1e1, 1e3]},
             "ekf_gated": {"q": [1e4, 1e5, 1e6, 1e7], "r": [1e-3, 1e-2, 1e-1], "gate": [3.0, 5.0, 10.0, 20.0],
                           "n_confirm": [2, 3]},
+            "ekf_gated_damping": {"tau_s": [None, 0.005, 0.01, 0.02, 0.05, 0.1, 0.3], "q": [1e3, 1e4, 1e5, 1e6, 1e7]},
         },
     },
     # a few seconds: one value where the full grid's choice is stable, two for the gated filter
@@ -162,6 +171,7 @@ GRIDS: dict[str, dict[str, dict[str, dict[str, list[Any]]]]] = {
             "ekf": {"q": [1e5], "r": [1e-2]},
             "ekf_ca": {"q": [1e7], "r": [1e-2]},
             "ekf_gated": {"q": [1e5, 1e6], "r": [1e-3], "gate": [3.0, 10.0]},
+            "ekf_gated_damping": {"tau_s": [None, 0.05]},
             "ped": {"expert_weight": [1.0]},
         },
         "force": {
@@ -169,9 +179,13 @@ GRIDS: dict[str, dict[str, dict[str, dict[str, list[Any]]]]] = {
             "ekf": {"q": [1e5], "r": [1e-1]},
             "ekf_ca": {"q": [1e7], "r": [1e-1]},
             "ekf_gated": {"q": [1e5, 1e6], "r": [1e-1], "gate": [3.0, 10.0]},
+            "ekf_gated_damping": {"tau_s": [None, 0.05]},
         },
     },
 }
+
+#: The bursty training channel of the damping stage: mean bursts of 50 ms at the tuning loss rate.
+DAMPING_LOSS_MODEL = "ge50"
 
 _LOSS_MODEL = re.compile(r"^(bernoulli|ge(\d+(?:\.\d+)?)|outage(\d+(?:\.\d+)?))$")
 
@@ -522,7 +536,11 @@ def _tune_all(pr: Protocol, r: int, train: DemoSet,
                     continue
                 res = tune(_factory(name), truths, _impair_with_handshake(config), grid,
                            _rng(pr.base_seed, r, 2, ki, mi), period_s=period, max_lanes=2048)
-                out[kind][mode][name] = {"params": dict(res.params), "rms": res.score}
+                params = dict(res.params)
+                damping = GRIDS[pr.tuning][kind].get(f"{name}_damping")
+                if damping is not None:
+                    params = _tune_damping(pr, r, ki, mi, name, params, damping, truths, cell, kind, period)
+                out[kind][mode][name] = {"params": params, "rms": res.score}
             ped_grid = GRIDS[pr.tuning][kind].get("ped")
             if "ped" in pr.predictors and ped_grid is not None:
                 if all(len(v) == 1 for v in ped_grid.values()):
@@ -534,6 +552,30 @@ def _tune_all(pr: Protocol, r: int, train: DemoSet,
                            period_s=period, train_aux=[s[kind].aux for s in train_streams])
                 out[kind][mode]["ped"] = {"params": dict(res.params), "rms": res.score}
     return out
+
+
+def _tune_damping(pr: Protocol, r: int, ki: int, mi: int, name: str, params: dict[str, Any],
+                  grid: Mapping[str, Sequence[Any]], truths: list[np.ndarray], cell: Cell, kind: str,
+                  period: float) -> dict[str, Any]:
+    """Stage 2 of a filter's tuning: its damping time (and ``q``) with the other stage-1 values held.
+
+    A damped velocity matters only in gaps longer than the average-case
+    Bernoulli channel makes (a few ms), so it cannot be identified there:
+    the training streams go once through that channel and once through the
+    same error and loss in Gilbert-Elliott bursts (:data:`DAMPING_LOSS_MODEL`),
+    and the setting with the lowest RMS pooled over both is kept (``None``,
+    the undamped model, is a candidate).
+    """
+    bursty = replace(cell, loss_model=DAMPING_LOSS_MODEL).channel(kind, 0.0, period)
+    configs = iter([cell.channel(kind, 0.0, period)] * len(truths) + [bursty] * len(truths))
+
+    def impair_fn(stream: np.ndarray, rng: np.random.Generator) -> ImpairedStream:
+        return with_handshake(impair(stream, next(configs), rng), stream)
+
+    fixed = {k: v for k, v in params.items() if k not in grid}
+    res = tune(functools.partial(_factory(name), **fixed), truths + truths, impair_fn, grid,
+               _rng(pr.base_seed, r, 6, ki, mi), period_s=period, max_lanes=2048)
+    return {**fixed, **res.params}
 
 
 # ------------------------------------------------------------------ phase 2: run the cells

@@ -649,8 +649,8 @@ class KalmanPredictor(Predictor):
         vals = np.ascontiguousarray(np.where(arrived, values, np.nan).T)
         out = np.empty_like(vals)
         if vals.shape[1]:
-            kk.kalman_lanes(int(m), int(nc), bool(gated), lanes, vals, np.ascontiguousarray(t, dtype=np.float64),
-                            out)
+            tc = np.ascontiguousarray(t, dtype=np.float64)
+            kk.kalman_lanes(int(m), int(nc), bool(gated), lanes, vals, tc, *kk.tick_steps(tc), out)
         return out.T
 
 

@@ -30,7 +30,8 @@ import math
 import numpy as np
 from numba import njit
 
-__all__ = ["L_SIZE", "gated_tick", "kalman_lanes", "linear_lanes", "transition_entries"]
+__all__ = ["L_SIZE", "entries_table", "gated_tick", "kalman_lanes", "linear_lanes", "tick_steps",
+           "transition_entries"]
 
 MAX_ABS = 1e100  # as telesurg.predict._base.MAX_ABS (kept literal: no cross-module constant in a kernel)
 
@@ -59,7 +60,7 @@ def L_SIZE(n_confirm: int) -> int:
     return L_WINDOW + 2 * n_confirm
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, error_model="numpy")
 def _ou_q00(h):  # pragma: no cover - compiled
     """Position variance of the integrated Ornstein-Uhlenbeck velocity over ``h = dt / tau``, in units of ``tau^3``.
 
@@ -81,7 +82,7 @@ def _ou_q00(h):  # pragma: no cover - compiled
     return total
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, error_model="numpy")
 def transition_entries(m, dt, tau, fu):  # pragma: no cover - compiled
     """``F`` (upper triangle without ``F[0, 0]``) then unit ``Q`` (upper triangle) into ``fu``.
 
@@ -125,7 +126,7 @@ def transition_entries(m, dt, tau, fu):  # pragma: no cover - compiled
         fu[10] = dt
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, error_model="numpy", inline="always")
 def _predict(m, fu, src, xs, ps, qs, dst, xd, pd):  # pragma: no cover - compiled
     """``lanes_predict``: ``x = F x``, ``P = F P F^T + qs Q`` (triangles) from ``src`` to ``dst``.
 
@@ -167,7 +168,7 @@ def _predict(m, fu, src, xs, ps, qs, dst, xd, pd):  # pragma: no cover - compile
         dst[pd + 5] = a22 * f22 + qs * u22
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, error_model="numpy", inline="always")
 def _update(m, src, xs, ps, e, S, r, dst, xd, pd):  # pragma: no cover - compiled
     """``lanes_update``: the Joseph-form update by innovation ``e``, ``src`` to ``dst`` (offsets as ``_predict``)."""
     if m == 2:
@@ -209,7 +210,7 @@ def _update(m, src, xs, ps, e, S, r, dst, xd, pd):  # pragma: no cover - compile
         dst[pd + 5] = b22 - b20 * k2 + r * k2 * k2
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, error_model="numpy")
 def _candidate(m, nc, lane, work):  # pragma: no cover - compiled
     """``candidate_track`` on the lane's full window: do its values agree?  The new posterior in ``work[0:9]``.
 
@@ -248,7 +249,7 @@ def _candidate(m, nc, lane, work):  # pragma: no cover - compiled
     return agree
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, error_model="numpy", inline="always")
 def gated_tick(m, nc, gated, lane, fu, t, v, work):  # pragma: no cover - compiled
     """One tick of one lane: predict to ``t``, then gate and update with ``v`` (NaN: nothing arrived).
 
@@ -298,35 +299,54 @@ def gated_tick(m, nc, gated, lane, fu, t, v, work):  # pragma: no cover - compil
     return lane[L_XPR], False
 
 
-@njit(cache=True, nogil=True)
-def kalman_lanes(m, nc, gated, lanes, values, t, out):  # pragma: no cover - compiled
+def tick_steps(t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Each tick's step ``dt`` as ``(index, unique)``: ``unique[index[i]] == t[i] - t[i-1]`` (0 at tick 0).
+
+    The step of a tick is what ``step`` computes from non-decreasing tick
+    times; the kernels look the transition entries up per distinct step
+    instead of recomputing them (the steps of ``arange(n) * period`` differ in
+    their last bits, so "recompute when dt changes" would mean every tick).
+    """
+    t = np.ascontiguousarray(t, dtype=np.float64)
+    d = np.diff(t, prepend=t[:1]) if t.size else t
+    unique, index = np.unique(d, return_inverse=True)
+    return np.ascontiguousarray(index, dtype=np.int64), np.ascontiguousarray(unique)
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def entries_table(m, tau, steps, table):  # pragma: no cover - compiled
+    """:func:`transition_entries` of every step in ``steps`` into the rows of ``table`` (len(steps), 11)."""
+    for u in range(steps.shape[0]):
+        transition_entries(m, steps[u], tau, table[u])
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def kalman_lanes(m, nc, gated, lanes, values, t, step_index, steps, out):  # pragma: no cover - compiled
     """Every lane over every tick: ``values`` (L, n) received (NaN: nothing arrived), ``out`` (L, n).
 
     ``lanes`` (L, L_SIZE(nc)) holds each lane's state after ``reset`` and is
-    updated in place.
+    updated in place; ``t`` (n,) non-decreasing tick times and
+    ``(step_index, steps)`` their steps (:func:`tick_steps`).
     """
     n = t.shape[0]
     fu = np.empty(11)
     work = np.empty(29)
+    table = np.empty((steps.shape[0], 11))
     for j in range(lanes.shape[0]):
         lane = lanes[j]
-        t_prev = t[0]
-        dt_last = -1.0
+        entries_table(m, lane[L_TAU], steps, table)
+        last = -1
         for i in range(n):
-            ti = t[i]
-            dt = ti - t_prev
-            if dt > 0.0:
-                t_prev = ti
-            else:
-                dt = 0.0
-            if dt != dt_last:
-                transition_entries(m, dt, lane[L_TAU], fu)
-                dt_last = dt
-            y, _ = gated_tick(m, nc, gated, lane, fu, t_prev, values[j, i], work)
+            k = step_index[i]
+            if k != last:
+                for c in range(11):
+                    fu[c] = table[k, c]
+                last = k
+            y, _ = gated_tick(m, nc, gated, lane, fu, t[i], values[j, i], work)
             out[j, i] = y
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, error_model="numpy")
 def linear_lanes(specs, values, t, out):  # pragma: no cover - compiled
     """:class:`LinearPredictor` on every lane: ``specs`` (L, 4) ``[y2, t2, slope, horizon]``, ``values`` (L, n)."""
     n = t.shape[0]

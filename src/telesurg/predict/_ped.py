@@ -704,6 +704,7 @@ class PEDPositionPredictor(Predictor):
         key = self._kf._batch_key()
         if key is None or key[1] != 2:
             return None
+        from telesurg.predict._kalman_kernel import tick_steps
         from telesurg.predict._ped_position_kernel import ped_position_run
 
         n = len(t)
@@ -713,12 +714,13 @@ class PEDPositionPredictor(Predictor):
             cols[:, : min(2, a.shape[1])] = a[:, :2]
         lanes = np.array([self._kf._lane_spec(f) for f in range(3)], dtype=np.float64)
         out = np.empty((n, 3))
+        tc = np.ascontiguousarray(t, dtype=np.float64)
         lo_mm, hi_mm = self.model.depth_range_mm_
         v1 = _matrices(self._vel)
         v2 = _matrices(self._vel_f)
         ped_position_run(
             np.ascontiguousarray(received, dtype=np.float64), np.ascontiguousarray(arrived, dtype=np.bool_),
-            np.ascontiguousarray(t, dtype=np.float64), np.ascontiguousarray(cols[:, 0]),
+            tc, *tick_steps(tc), np.ascontiguousarray(cols[:, 0]),
             np.ascontiguousarray(cols[:, 1]), aux is not None, lanes, int(key[2]), float(self._z_pred),
             float(self._t), self._w, float(lo_mm), float(hi_mm), BREAKTHROUGH_DROP_N, BREAKTHROUGH_WINDOW,
             PLUNGE_S, CONSISTENCY_SD, self._cons_alpha, v1, v2, out,

@@ -22,27 +22,28 @@ import numpy as np
 from numba import njit
 
 from telesurg.model._kernels import gmr_one
-from telesurg.predict._kalman_kernel import L_PPR, L_TAU, L_XPR, gated_tick, transition_entries
+from telesurg.predict._kalman_kernel import L_PPR, L_TAU, L_XPR, entries_table, gated_tick
 
 __all__ = ["CALLEE_SOURCES", "ped_position_run"]
 
 #: SHA-256 (first 16 hex digits) of the modules whose compiled functions this kernel calls.
 CALLEE_SOURCES = {
     "telesurg/model/_kernels.py": "e2281657c83bc6bd",
-    "telesurg/predict/_kalman_kernel.py": "945e8a94c4269241",
+    "telesurg/predict/_kalman_kernel.py": "40456cdf03a7f974",
 }
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
-def ped_position_run(received, arrived, t, contact_mm, fz_N, has_aux, lanes, nc, y0_z, t0,  # pragma: no cover
-                     weight, depth_lo_mm, depth_hi_mm, drop_N, window, plunge_s, cons_sd, cons_alpha,
+def ped_position_run(received, arrived, t, step_index, steps, contact_mm, fz_N, has_aux, lanes, nc,  # pragma: no cover
+                     y0_z, t0, weight, depth_lo_mm, depth_hi_mm, drop_N, window, plunge_s, cons_sd, cons_alpha,
                      v1, v2, out):
     """Run the whole stream; ``out`` (n, 3) receives the rendered positions.
 
     Parameters
     ----------
     received : (n, 3) received samples; arrived : (n,) bool.
-    t : (n,) tick times, seconds.
+    t : (n,) non-decreasing tick times, seconds; step_index, steps: their steps
+        (:func:`telesurg.predict._kalman_kernel.tick_steps`).
     contact_mm, fz_N : (n,) the ``aux`` columns (NaN: not known this tick).
     has_aux : bool, whether ``aux`` was given at all.
     lanes : (3, L) the gated filter's lane rows after reset (updated in place).
@@ -56,6 +57,9 @@ def ped_position_run(received, arrived, t, contact_mm, fz_N, has_aux, lanes, nc,
     n = t.shape[0]
     fu = np.empty(11)
     work = np.empty(29)
+    table = np.empty((steps.shape[0], 11))
+    entries_table(2, lanes[0, L_TAU], steps, table)
+    last = -1
     hist = np.empty(window)
     n_hist = 0
     x1 = np.empty(1)
@@ -72,8 +76,6 @@ def ped_position_run(received, arrived, t, contact_mm, fz_N, has_aux, lanes, nc,
     has_fz = False
     z_pred = y0_z
     t_ped = t0
-    t_kf = t0
-    dt_last = -1.0
     in_gap = False
     res_mean = 0.0
     var_mean = 0.0
@@ -108,19 +110,16 @@ def ped_position_run(received, arrived, t, contact_mm, fz_N, has_aux, lanes, nc,
             dt = 0.0
         t_ped = ts
         # the gated filter's step (KalmanPredictor.step)
-        dtk = ts - t_kf
-        if dtk > 0.0:
-            t_kf = ts
-        else:
-            dtk = 0.0
-        if dtk != dt_last:
-            transition_entries(2, dtk, lanes[0, L_TAU], fu)
-            dt_last = dtk
+        k = step_index[i]
+        if k != last:
+            for c in range(11):
+                fu[c] = table[k, c]
+            last = k
         got = arrived[i]
         acc_z = False
         for a in range(3):
             v = received[i, a] if got else np.nan
-            y, ok = gated_tick(2, nc, True, lanes[a], fu, t_kf, v, work)
+            y, ok = gated_tick(2, nc, True, lanes[a], fu, ts, v, work)
             out[i, a] = y
             if a == 2:
                 acc_z = ok
