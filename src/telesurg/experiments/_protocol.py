@@ -19,10 +19,11 @@ For every seed ``r``:
    once per corruption mode (``bitflip``, ``noise``) and once without
    corruption (``none``, used by the error-free and delay cells); each cell
    uses the values tuned for its mode.  The gated filter's velocity damping
-   (``tau_s``, with ``q`` again) is tuned in a second stage on the same
-   streams through that channel *and* through Gilbert-Elliott bursts of
-   50 ms at the same rates (:func:`_tune_damping`: damping only matters in
-   gaps the Bernoulli channel does not make).  PED's position predictor wraps the
+   (``tau_s``, with ``q`` again) is tuned in a second stage: the lowest RMS
+   on the same streams in Gilbert-Elliott bursts of 50 ms at the same rates,
+   among the settings that cost the average-case channel at most 2 %
+   (:func:`_tune_damping`: damping only matters in gaps the Bernoulli
+   channel does not make).  PED's position predictor wraps the
    gated filter with the gated baseline's tuned values, so the two differ
    only by the expert term.  PED's force predictor runs with its documented
    defaults (not tuned).
@@ -47,7 +48,7 @@ key                         used for
 ``(r, 3, operator, kind)``  every cell's channel (the same for all cells)
 ``(r, 4, operator, kind)``  the start of the timed outage
 ``(r, 5, kind, mode)``      PED's own tuning channel (when its grid has a choice)
-``(r, 6, kind, mode)``      the damping stage's tuning channels
+``(r, 6, kind, mode, c)``   the damping stage's channels (c: 0 average case, 1 bursts)
 =========================  ==============================================
 
 so a task's result depends only on its arguments, never on the worker that
@@ -186,6 +187,8 @@ GRIDS: dict[str, dict[str, dict[str, dict[str, list[Any]]]]] = {
 
 #: The bursty training channel of the damping stage: mean bursts of 50 ms at the tuning loss rate.
 DAMPING_LOSS_MODEL = "ge50"
+#: Largest increase of the average-case training RMS the damping stage accepts (relative).
+DAMPING_TOLERANCE = 0.02
 
 _LOSS_MODEL = re.compile(r"^(bernoulli|ge(\d+(?:\.\d+)?)|outage(\d+(?:\.\d+)?))$")
 
@@ -560,22 +563,28 @@ def _tune_damping(pr: Protocol, r: int, ki: int, mi: int, name: str, params: dic
     """Stage 2 of a filter's tuning: its damping time (and ``q``) with the other stage-1 values held.
 
     A damped velocity matters only in gaps longer than the average-case
-    Bernoulli channel makes (a few ms), so it cannot be identified there:
-    the training streams go once through that channel and once through the
-    same error and loss in Gilbert-Elliott bursts (:data:`DAMPING_LOSS_MODEL`),
-    and the setting with the lowest RMS pooled over both is kept (``None``,
-    the undamped model, is a candidate).
+    Bernoulli channel makes (a few ms), so it cannot be identified there.
+    Every setting of ``grid`` is scored on the training streams through that
+    channel and, separately, through the same error and loss in
+    Gilbert-Elliott bursts (:data:`DAMPING_LOSS_MODEL`); the setting with the
+    lowest bursty RMS among those whose average-case RMS is within
+    :data:`DAMPING_TOLERANCE` of the stage-1 setting's (undamped, stage-1
+    ``q``) is kept -- damping may not buy bursts with the average case.
     """
-    bursty = replace(cell, loss_model=DAMPING_LOSS_MODEL).channel(kind, 0.0, period)
-    configs = iter([cell.channel(kind, 0.0, period)] * len(truths) + [bursty] * len(truths))
-
-    def impair_fn(stream: np.ndarray, rng: np.random.Generator) -> ImpairedStream:
-        return with_handshake(impair(stream, next(configs), rng), stream)
-
     fixed = {k: v for k, v in params.items() if k not in grid}
-    res = tune(functools.partial(_factory(name), **fixed), truths + truths, impair_fn, grid,
-               _rng(pr.base_seed, r, 6, ki, mi), period_s=period, max_lanes=2048)
-    return {**fixed, **res.params}
+    ref = {k: params.get(k) for k in grid}  # the stage-1 setting: tau_s None, its q
+    grid = {k: list(v) if ref[k] in v else [*v, ref[k]] for k, v in grid.items()}
+    factory = functools.partial(_factory(name), **fixed)
+    scores = []
+    for c, channel in enumerate((cell, replace(cell, loss_model=DAMPING_LOSS_MODEL))):
+        res = tune(factory, truths, _impair_with_handshake(channel.channel(kind, 0.0, period)), grid,
+                   _rng(pr.base_seed, r, 6, ki, mi, c), period_s=period, max_lanes=2048)
+        scores.append({tuple(row[k] for k in grid): float(row["rms"]) for row in res.table})  # type: ignore[arg-type]
+    average, bursty = scores
+    ref_key = tuple(ref[k] for k in grid)
+    ok = [p for p in average if average[p] <= (1.0 + DAMPING_TOLERANCE) * average[ref_key]]
+    best = min(ok, key=lambda p: bursty[p])  # ref_key is always in ok; min keeps the first of ties
+    return {**fixed, **dict(zip(grid, best, strict=True))}
 
 
 # ------------------------------------------------------------------ phase 2: run the cells
