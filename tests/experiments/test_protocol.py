@@ -88,3 +88,39 @@ def test_handshake_fixes_only_the_first_tick() -> None:
         np.testing.assert_array_equal(h.received[1:], imp.received[1:])
         np.testing.assert_array_equal(h.arrived[1:], imp.arrived[1:])
         assert h.stats == imp.stats
+
+
+def test_damping_stage_keeps_the_average_case_and_never_loses_in_bursts(held_out_demos) -> None:
+    """The damping stage's choice costs the average-case training RMS at most DAMPING_TOLERANCE and
+    is no worse in bursts than the stage-1 (undamped) setting it started from."""
+    import functools
+
+    from telesurg.experiments._protocol import (
+        DAMPING_LOSS_MODEL,
+        DAMPING_TOLERANCE,
+        GRIDS,
+        Protocol,
+        _impair_with_handshake,
+        _rng,
+        _tune_damping,
+    )
+    from telesurg.experiments._streams import streams_from_demo
+    from telesurg.predict import GatedKalmanPredictor, tune
+
+    truths = [streams_from_demo(d)["position"].truth for d in held_out_demos[:2]]
+    stage1 = {"q": 1e5, "r": 1e-3, "gate": 5.0}
+    cell = Cell(0.12, 0.10, "noise", "bernoulli")
+    pr = Protocol(base_seed=5)
+    grid = GRIDS["full"]["position"]["ekf_gated_damping"]
+    best = _tune_damping(pr, 0, 0, 1, "ekf_gated", dict(stage1), grid, truths, cell, "position", 1e-3)
+    assert set(best) == {"q", "r", "gate", "tau_s"} and best["r"] == 1e-3 and best["gate"] == 5.0
+
+    def score(params: dict, c: int, loss_model: str) -> float:
+        channel = Cell(0.12, 0.10, "noise", loss_model).channel("position", 0.0, 1e-3)
+        res = tune(functools.partial(GatedKalmanPredictor, model="cv"), truths, _impair_with_handshake(channel),
+                   {k: [v] for k, v in params.items()}, _rng(5, 0, 6, 0, 1, c), period_s=1e-3)
+        return res.score
+
+    ref = {**stage1, "tau_s": None}
+    assert score(best, 0, "bernoulli") <= (1 + DAMPING_TOLERANCE) * score(ref, 0, "bernoulli")
+    assert score(best, 1, DAMPING_LOSS_MODEL) <= score(ref, 1, DAMPING_LOSS_MODEL)
