@@ -513,8 +513,8 @@ class PEDPositionPredictor(Predictor):
     sensed force of :data:`BREAKTHROUGH_DROP_N` within
     :data:`BREAKTHROUGH_WINDOW` ticks): elsewhere the expert's velocity is a
     population mean, a worse guess of where this operator's hand is going
-    than the operator's own recent velocity (measured: with the term always
-    on, 10-11 % higher RMS than the gated filter in 200 ms bursts and 500 ms
+    than the operator's own recent velocity (measured against the undamped
+    filter: with the term always on, 10-11 % higher RMS than the gated filter in 200 ms bursts and 500 ms
     outages on expert trajectories, and up to several times higher on a
     novice's).  And it acts only while this operator has lately moved like
     the experts: the mean of ``v_m - v_e`` over the last ~0.2 s
