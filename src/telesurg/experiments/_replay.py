@@ -31,23 +31,27 @@ __all__ = ["REPLAY_PARAMS", "replay"]
 
 #: Baseline settings per stream kind and corruption mode (see the module notes).
 REPLAY_PARAMS: dict[str, dict[str, dict[str, dict[str, Any]]]] = {
+    # the most common tuned settings of `telesurg experiment transmission --seed 2013` (20 seeds)
     "position": {
-        "bitflip": {"linear": {"horizon_s": 0.002}, "ekf": {"q": 10.0, "r": 100.0},
-                    "ekf_ca": {"q": 1000.0, "r": 100.0}, "ekf_gated": {"q": 1e5, "r": 1e-3, "gate": 3.0}},
-        "noise": {"linear": {"horizon_s": 0.002}, "ekf": {"q": 10.0, "r": 1.0},
-                  "ekf_ca": {"q": 1000.0, "r": 1.0}, "ekf_gated": {"q": 1e5, "r": 1e-3, "gate": 10.0}},
-        "none": {"linear": {"horizon_s": 0.002}, "ekf": {"q": 1e7, "r": 1e-2},
-                 "ekf_ca": {"q": 1e9, "r": 1e-4}, "ekf_gated": {"q": 1e6, "r": 1e-2, "gate": 5.0}},
+        "bitflip": {"linear": {"horizon_s": None}, "ekf": {"q": 10.0, "r": 100.0},
+                    "ekf_ca": {"q": 1000.0, "r": 100.0},
+                    "ekf_gated": {"q": 1e5, "r": 1e-3, "gate": 3.0, "tau_s": 0.02}},
+        "noise": {"linear": {"horizon_s": 0.002}, "ekf": {"q": 10.0, "r": 100.0},
+                  "ekf_ca": {"q": 1000.0, "r": 100.0},
+                  "ekf_gated": {"q": 1e5, "r": 1e-3, "gate": 20.0, "tau_s": 0.005}},
+        "none": {"linear": {"horizon_s": 0.002}, "ekf": {"q": 1000.0, "r": 1e-4},
+                 "ekf_ca": {"q": 1e9, "r": 1e-4}, "ekf_gated": {"q": 1e5, "r": 1e-2, "gate": 10.0, "tau_s": 0.05}},
     },
     "force": {
         "bitflip": {"linear": {"horizon_s": 0.002}, "ekf": {"q": 10.0, "r": 1000.0},
                     "ekf_ca": {"q": 1000.0, "r": 1000.0},
-                    "ekf_gated": {"q": 1e5, "r": 0.1, "gate": 3.0, "n_confirm": 2}},
+                    "ekf_gated": {"q": 1e5, "r": 0.01, "gate": 3.0, "n_confirm": 2, "tau_s": 0.1}},
         "noise": {"linear": {"horizon_s": 0.002}, "ekf": {"q": 10.0, "r": 1e-3},
                   "ekf_ca": {"q": 1000.0, "r": 1e-3},
-                  "ekf_gated": {"q": 1e6, "r": 0.1, "gate": 20.0, "n_confirm": 2}},
+                  "ekf_gated": {"q": 1e6, "r": 0.01, "gate": 20.0, "n_confirm": 2, "tau_s": 0.002}},
         "none": {"linear": {"horizon_s": 0.002}, "ekf": {"q": 1e7, "r": 1e-3},
-                 "ekf_ca": {"q": 1e9, "r": 1e-3}, "ekf_gated": {"q": 1e6, "r": 0.1, "gate": 40.0, "n_confirm": 2}},
+                 "ekf_ca": {"q": 1e9, "r": 1e-3},
+                 "ekf_gated": {"q": 1e4, "r": 0.1, "gate": 20.0, "n_confirm": 2, "tau_s": 0.1}},
     },
 }
 
