@@ -114,7 +114,7 @@ def _check_aux(aux: np.ndarray, n: int, owner: str) -> np.ndarray:
     return aux
 
 
-#: Default number of lanes (one field of one stream with one parameter setting) per numpy pass.
+#: Default number of lanes (one field of one stream with one parameter setting) per kernel call.
 MAX_LANES = 1024
 
 
