@@ -283,7 +283,9 @@ def transmission_section(result: TransmissionResult, out_dir: str | Path) -> Sec
         f"{len(result.cells('expert'))} impaired channels, {result.n_seeds} seeds. Each seed draws fresh "
         f"demonstrations, fits the expert model on all but the streamed one (leave-one-out), and tunes the "
         f"baselines on the training demonstrations only, at {100 * cfg.average_error:g}% error and "
-        f"{100 * cfg.average_loss:g}% Bernoulli loss per corruption mode. bitflip flips one bit of one field's "
+        f"{100 * cfg.average_loss:g}% Bernoulli loss per corruption mode; the gated EKF's velocity damping "
+        f"(tau_s, with q) in a second stage, in 50 ms bursts at the same rates, among settings that cost the "
+        f"average case at most 2%. bitflip flips one bit of one field's "
         f"float32 encoding; noise adds 10-50 mm / 10-50 N to one field. Paired differences are per-seed "
         f"against the gated EKF (negative = lower error than it), with t intervals.",
     ]
