@@ -146,3 +146,27 @@ def test_demo_end_to_end(tmp_path: Path, capsys, monkeypatch) -> None:
     assert (out_dir / "model.json").exists() and (out_dir / "demonstrations.csv").exists()
     for s in ("force", "torque", "deviation", "velocity"):
         assert res["fit"]["signals"][s]["k"] >= 1
+
+
+def test_demo_full_runs_the_paper_size_experiments_on_workers(tmp_path: Path, monkeypatch) -> None:
+    """``--experiments full``: the default (paper-size) configurations, on the requested worker processes."""
+    import telesurg.experiments as ex
+    from telesurg.cli import _app
+
+    seen: dict[str, object] = {}
+
+    class Stop(Exception):
+        pass
+
+    def fake_transmission(cfg, seed, executor=None):
+        seen.update(transmission=cfg, seed=seed, executor=executor)
+        raise Stop
+
+    monkeypatch.setattr(ex, "run_transmission", fake_transmission)
+    with pytest.raises(Stop):
+        _app._demo_experiments("full", tmp_path, 7, lambda s: None, {}, {}, workers=2)
+    assert seen["transmission"] == ex.TransmissionConfig() and seen["seed"] == 7
+    assert isinstance(seen["executor"], ex.ProcessExecutor)
+    with pytest.raises(Stop):
+        _app._demo_experiments("quick", tmp_path, 7, lambda s: None, {}, {})
+    assert seen["transmission"] == ex.TransmissionConfig.quick() and seen["executor"] is None
