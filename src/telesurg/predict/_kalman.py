@@ -563,6 +563,10 @@ class KalmanPredictor(Predictor):
     def P(self) -> np.ndarray:
         return self._states(self._X, self._PP)[1]
 
+    def _prior_velocity(self, field: int) -> tuple[float, float]:
+        """``(x_prior[field, 1], P_prior[field, 1, 1])`` without building the arrays (a per-tick read)."""
+        return self._Xpr[field][1], self._Ppr[field][int(_SYM[self._m][1, 1])]
+
     @property
     def x_prior(self) -> np.ndarray:
         return self._states(self._Xpr, self._Ppr)[0]

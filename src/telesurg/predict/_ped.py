@@ -662,15 +662,14 @@ class PEDPositionPredictor(Predictor):
             self._in_gap = False
             self._z_pred = float(out[2])
             if self._contact is not None and self._fz is not None and self._w > 0.0:
-                self._track_consistency(float(self._kf.x_prior[2, 1]), float(out[2]) - self._contact)
+                self._track_consistency(self._kf._prior_velocity(2)[0], float(out[2]) - self._contact)
             return out
         lo_mm, hi_mm = self.model.depth_range_mm_
         if (self._contact is None or self._w == 0.0 or t_s - self._t_break > PLUNGE_S or not self._consistent
                 or not lo_mm <= float(out[2]) - self._contact <= hi_mm):
             self._in_gap = False  # no breakthrough lately: the gated filter's own prediction
             return out
-        x, P = self._kf.x_prior, self._kf.P_prior
-        v_m, p_vv = float(x[2, 1]), float(P[2, 1, 1])
+        v_m, p_vv = self._kf._prior_velocity(2)
         if not self._in_gap:  # the expert term starts from the filter's prediction of this tick
             self._in_gap = True
             self._z_pred = float(out[2])
