@@ -149,7 +149,7 @@ GRIDS: dict[str, dict[str, dict[str, dict[str, list[Any]]]]] = {
             "ekf_ca": {"q": [1e3, 1e5, 1e7, 1e9], "r": [1e-4, 1e-2, 1.0, 1e2]},
             "ekf_gated": {"q": [1e4, 1e5, 1e6, 1e7], "r": [1e-4, 1e-3, 1e-2], "gate": [3.0, 5.0, 10.0, 20.0]},
             # stage 2 (see _tune_damping): the velocity's correlation time, s (None: undamped), and q again
-            "ekf_gated_damping": {"tau_s": [None, 0.002, 0.005, 0.01, 0.02, 0.05, 0.1, 0.3],
+            "ekf_gated_damping": {"tau_s": [None, 0.001, 0.002, 0.005, 0.01, 0.02, 0.05, 0.1, 0.3],
                                   "q": [1e2, 1e3, 1e4, 1e5, 1e6, 1e7, 1e8]},
             # PED's weight of the expert's velocity, with the gated filter's tuned values inside (0: the gated
             # filter).  Fixed at 1 (the precision-weighted fusion): the term acts only after a breakthrough,
@@ -163,7 +163,7 @@ GRIDS: dict[str, dict[str, dict[str, dict[str, list[Any]]]]] = {
             "ekf_ca": {"q": [1e3, 1e5, 1e7, 1e9], "r": [1e-3, 1e-1, 1e1, 1e3]},
             "ekf_gated": {"q": [1e4, 1e5, 1e6, 1e7], "r": [1e-3, 1e-2, 1e-1], "gate": [3.0, 5.0, 10.0, 20.0],
                           "n_confirm": [2, 3]},
-            "ekf_gated_damping": {"tau_s": [None, 0.002, 0.005, 0.01, 0.02, 0.05, 0.1, 0.3],
+            "ekf_gated_damping": {"tau_s": [None, 0.001, 0.002, 0.005, 0.01, 0.02, 0.05, 0.1, 0.3],
                                   "q": [1e2, 1e3, 1e4, 1e5, 1e6, 1e7, 1e8]},
         },
     },
