@@ -49,7 +49,7 @@ from collections.abc import Sequence
 from telesurg.errors import ConfigError
 
 from ._base import integer, non_negative, positive, real
-from ._kalman import KalmanPredictor, Lane, _Discretisation, lanes_predict, lanes_update
+from ._kalman import KalmanPredictor, _Discretisation, packed_predict, packed_update
 
 __all__ = ["GatedKalmanPredictor"]
 
@@ -156,23 +156,18 @@ class GatedKalmanPredictor(KalmanPredictor):
         return self._nc, True
 
 
-def _entries(disc: _Discretisation, dt: float) -> tuple[tuple[float, ...], tuple[float, ...]]:
-    """``disc(dt)`` (transition and unit process-noise entries) for one step."""
-    return disc(float(dt))
-
-
 def candidate_track(
     m: int,
     disc: _Discretisation,
-    x_prior: list[Lane],
-    P_prior: list[Lane],
-    times: list[Lane],
-    values: list[Lane],
-    r: Lane,
-    q: Lane,
-    reinit_scale: Lane,
-    agree2: Lane,
-) -> tuple[Lane, list[Lane]]:
+    x_prior: list[float],
+    P_prior: list[float],
+    times: list[float],
+    values: list[float],
+    r: float,
+    q: float,
+    reinit_scale: float,
+    agree2: float,
+) -> tuple[bool, list[float]]:
     """Filter a window of rejected values as a new track; do they lie on one?
 
     Parameters
@@ -186,13 +181,13 @@ def candidate_track(
         triangle of its covariance.
     times, values : list
         The window, oldest first (``n_confirm`` entries).
-    r, q, reinit_scale, agree2 : float or array
+    r, q, reinit_scale, agree2 : float
         Measurement variance, process-noise density, derivative-covariance
         multiplier and the squared agreement threshold.
 
     Returns
     -------
-    agree : bool or array of bool
+    agree : bool
         Every value after the first fell within the threshold of the candidate's prediction.
     state : list
         The candidate's state and covariance triangle at the window's last time
@@ -204,13 +199,13 @@ def candidate_track(
         st = [values[0], x_prior[1], r, zero, P_prior[2] * s]
     else:
         st = [values[0], x_prior[1], x_prior[2], r, zero, zero, P_prior[3] * s, P_prior[4] * s, P_prior[5] * s]
-    agree: Lane = True
+    agree = True
     for k in range(1, len(times)):
-        st = lanes_predict(m, _entries(disc, times[k] - times[k - 1]), st, q)
+        st = packed_predict(m, disc(times[k] - times[k - 1]), st, q)
         S = st[m] + r
         e = values[k] - st[0]
-        agree = agree & (e * e <= agree2 * S)
-        st = lanes_update(m, st, e, S, r)
+        agree = agree and e * e <= agree2 * S
+        st = packed_update(m, st, e, S, r)
     return agree, st
 
 

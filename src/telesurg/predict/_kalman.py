@@ -41,7 +41,6 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from typing import Any
 
 import numpy as np
 from scipy.linalg import expm
@@ -623,7 +622,7 @@ class KalmanPredictor(Predictor):
 
         nc, _ = self._kernel_window()
         m = self._m
-        row = [0.0] * kk.L_SIZE(nc)
+        row = [0.0] * kk.lane_size(nc)
         row[kk.L_X : kk.L_X + m] = self._X[field]
         row[kk.L_P : kk.L_P + len(self._PP[field])] = self._PP[field]
         row[kk.L_Q] = self._q[field]
@@ -658,12 +657,8 @@ class KalmanPredictor(Predictor):
         return out.T
 
 
-#: A float (one field, the per-step path) or an array of lanes (the vectorised kernel).
-Lane = Any
-
-
-def lanes_predict(m: int, fu: tuple[tuple[Lane, ...], tuple[Lane, ...]], st: list[Lane], qs: Lane) -> list[Lane]:
-    """``_step_cv`` / ``_step_ca``'s prediction, term for term, on arrays of lanes."""
+def packed_predict(m: int, fu: tuple[tuple[float, ...], tuple[float, ...]], st: list[float], qs: float) -> list[float]:
+    """``_step_cv`` / ``_step_ca``'s prediction, term for term, of a packed state (``pack``)."""
     if m == 2:
         (f01, f11), (u00, u01, u11) = fu
         x0, x1, p00, p01, p11 = st
@@ -697,8 +692,8 @@ def lanes_predict(m: int, fu: tuple[tuple[Lane, ...], tuple[Lane, ...]], st: lis
     ]
 
 
-def lanes_update(m: int, st: list[Lane], e: Lane, S: Lane, r: Lane) -> list[Lane]:
-    """The Joseph-form update of ``_step_cv`` / ``_step_ca``, term for term, on arrays of lanes."""
+def packed_update(m: int, st: list[float], e: float, S: float, r: float) -> list[float]:
+    """The Joseph-form update of ``_step_cv`` / ``_step_ca``, term for term, of a packed state."""
     if m == 2:
         x0, x1, p00, p01, p11 = st
         k0 = p00 / S

@@ -30,7 +30,7 @@ import math
 import numpy as np
 from numba import njit
 
-__all__ = ["L_SIZE", "entries_table", "gated_tick", "kalman_lanes", "linear_lanes", "tick_steps",
+__all__ = ["lane_size", "entries_table", "gated_tick", "kalman_lanes", "linear_lanes", "tick_steps",
            "transition_entries"]
 
 MAX_ABS = 1e100  # as telesurg.predict._base.MAX_ABS (kept literal: no cross-module constant in a kernel)
@@ -55,7 +55,7 @@ L_TAU = 27  # velocity correlation time of the damped cv model, seconds (0: whit
 L_WINDOW = 28
 
 
-def L_SIZE(n_confirm: int) -> int:
+def lane_size(n_confirm: int) -> int:
     """Length of a lane's state row for a window of ``n_confirm`` values."""
     return L_WINDOW + 2 * n_confirm
 
@@ -128,7 +128,7 @@ def transition_entries(m, dt, tau, fu):  # pragma: no cover - compiled
 
 @njit(cache=True, nogil=True, error_model="numpy", inline="always")
 def _predict(m, fu, src, xs, ps, qs, dst, xd, pd):  # pragma: no cover - compiled
-    """``lanes_predict``: ``x = F x``, ``P = F P F^T + qs Q`` (triangles) from ``src`` to ``dst``.
+    """``packed_predict``: ``x = F x``, ``P = F P F^T + qs Q`` (triangles) from ``src`` to ``dst``.
 
     ``xs``/``ps`` (``xd``/``pd``) are the offsets of the state and of its
     covariance triangle in ``src`` (``dst``); offsets, not slices, because an
@@ -170,7 +170,7 @@ def _predict(m, fu, src, xs, ps, qs, dst, xd, pd):  # pragma: no cover - compile
 
 @njit(cache=True, nogil=True, error_model="numpy", inline="always")
 def _update(m, src, xs, ps, e, S, r, dst, xd, pd):  # pragma: no cover - compiled
-    """``lanes_update``: the Joseph-form update by innovation ``e``, ``src`` to ``dst`` (offsets as ``_predict``)."""
+    """``packed_update``: the Joseph-form update by innovation ``e``, ``src`` to ``dst`` (offsets as ``_predict``)."""
     if m == 2:
         x0, x1 = src[xs], src[xs + 1]
         p00, p01, p11 = src[ps], src[ps + 1], src[ps + 2]
@@ -324,7 +324,7 @@ def entries_table(m, tau, steps, table):  # pragma: no cover - compiled
 def kalman_lanes(m, nc, gated, lanes, values, t, step_index, steps, out):  # pragma: no cover - compiled
     """Every lane over every tick: ``values`` (L, n) received (NaN: nothing arrived), ``out`` (L, n).
 
-    ``lanes`` (L, L_SIZE(nc)) holds each lane's state after ``reset`` and is
+    ``lanes`` (L, lane_size(nc)) holds each lane's state after ``reset`` and is
     updated in place; ``t`` (n,) non-decreasing tick times and
     ``(step_index, steps)`` their steps (:func:`tick_steps`).
     """

@@ -393,7 +393,6 @@ class PEDForcePredictor(Predictor):
             pending[j, : len(w)] = w
             n_pending[j] = len(w)
         cand = self._cand
-        m = self._reg.matrices
         out = np.empty((n, 3))
         ped_force_run(
             rec, got, times, depth,
@@ -406,7 +405,7 @@ class PEDForcePredictor(Predictor):
             float(_EPS_PRIOR[0]), float(_EPS_PRIOR[1]), float(_MIN_RISE_N), float(_RATE_WEIGHT), float(MAX_ABS),
             sys.version_info >= (3, 12),  # CPython 3.12 made sum() of floats compensated (used by _agree)
             lo, hi, centre, sd,
-            m.log_norm, m.mu_in, m.prec_chol, m.A, m.b, m.cov_cond,
+            *_matrices(self._reg),
             out,
         )
         return out
@@ -514,9 +513,9 @@ class PEDPositionPredictor(Predictor):
     :data:`BREAKTHROUGH_WINDOW` ticks): elsewhere the expert's velocity is a
     population mean, a worse guess of where this operator's hand is going
     than the operator's own recent velocity (measured against the undamped
-    filter: with the term always on, 10-11 % higher RMS than the gated filter in 200 ms bursts and 500 ms
-    outages on expert trajectories, and up to several times higher on a
-    novice's).  And it acts only while this operator has lately moved like
+    filter: with the term always on, 10-11 % higher RMS than the gated
+    filter in 200 ms bursts and 500 ms outages on expert trajectories, and
+    up to several times higher on a novice's).  And it acts only while this operator has lately moved like
     the experts: the mean of ``v_m - v_e`` over the last ~0.2 s
     (:data:`CONSISTENCY_WINDOW_S`) within :data:`CONSISTENCY_SD` predictive
     standard deviation.  That is a guard against gross mismatch only: the
@@ -695,8 +694,8 @@ class PEDPositionPredictor(Predictor):
         Equals calling :meth:`step` for every tick (``received[i]`` where
         ``arrived[i]``, else None; ``aux[i]``) bit for bit
         (:mod:`telesurg.predict._ped_position_kernel`).  Returns None when the
-        inner filter has no compiled kernel (a ``ca`` or damped model): run
-        step by step then.  Leaves the step state as :meth:`reset` left it.
+        inner filter has no compiled kernel (a ``ca`` model): run step by
+        step then.  Leaves the step state as :meth:`reset` left it.
         """
         if not self._ready:
             raise not_ready(type(self).__name__)

@@ -29,7 +29,7 @@ __all__ = ["CALLEE_SOURCES", "ped_position_run"]
 #: SHA-256 (first 16 hex digits) of the modules whose compiled functions this kernel calls.
 CALLEE_SOURCES = {
     "telesurg/model/_kernels.py": "e2281657c83bc6bd",
-    "telesurg/predict/_kalman_kernel.py": "40456cdf03a7f974",
+    "telesurg/predict/_kalman_kernel.py": "bcfc4f11c3adfd63",
 }
 
 
