@@ -327,3 +327,8 @@ def _demo_experiments(
 from telesurg.cli._experiment import register_experiment_commands  # noqa: E402
 
 register_experiment_commands(app)
+
+# ------------------------------------------------------------------ link
+from telesurg.cli._link_cli import register_link_commands  # noqa: E402
+
+register_link_commands(app)
