@@ -8,7 +8,7 @@ import pytest
 
 from telesurg.errors import ConfigError
 from telesurg.link._crypto import Initiator, Responder, SessionCipher
-from telesurg.link._wire import HEADER_LEN, Drop, Header, MsgType, PacketRejected, unpack_header
+from telesurg.link._wire import HEADER_LEN, Drop, MsgType, PacketRejected, unpack_header
 
 PSK = bytes(range(32))
 OTHER = bytes(range(1, 33))
@@ -24,7 +24,7 @@ def _handshake(psk_m: bytes = PSK, psk_s: bytes = PSK) -> tuple[SessionCipher, S
 
 
 def _seal(sess: SessionCipher, plain: bytes = b"x" * 40, mtype: MsgType = MsgType.STATE) -> bytes:
-    return sess.seal(Header(int(mtype), 0, 0, sess.session_id, 0, 5), plain)
+    return sess.seal(int(mtype), 0, plain, 5)
 
 
 def test_both_ends_agree_and_talk() -> None:

@@ -329,6 +329,20 @@ from telesurg.cli._experiment import register_experiment_commands  # noqa: E402
 register_experiment_commands(app)
 
 # ------------------------------------------------------------------ link
+@app.command()
+def keygen(
+    keyfile: Annotated[Path, typer.Argument(help="Key file to write (mode 0600).")],
+    force: Annotated[bool, typer.Option("--force", help="Replace an existing key file.")] = False,
+    as_json: JsonOpt = False,
+) -> None:
+    """Write a new pre-shared key for the link (32 random bytes, mode 0600)."""
+    from telesurg.link import generate_keyfile
+
+    path = generate_keyfile(keyfile, force=force)
+    emit({"keyfile": str(path), "mode": "0600"}, as_json,
+         lambda: _err.print(f"wrote {path} (mode 0600)", markup=False, highlight=False))
+
+
 from telesurg.cli._link_cli import register_link_commands  # noqa: E402
 
 register_link_commands(app)

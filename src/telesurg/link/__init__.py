@@ -1,3 +1,80 @@
-"""The tele-operation link (placeholder while the modules are built)."""
+"""The tele-operation link: a secure, congestion-controlled UDP transport.
 
-__all__: list[str] = []
+The wire between master and slave (the paper's section 2.8 and Fig. 6; the
+bidirectional transport of its reference 44, Wirz et al. 2009):
+
+* a versioned binary packet format with float32 fields
+  (:mod:`~telesurg.link._wire`: the layout is tabled there and in DESIGN.md);
+* security from ``cryptography``: a one-round-trip handshake proving both ends
+  hold the pre-shared key and deriving fresh per-session, per-direction keys
+  (HKDF over the PSK, both nonces and an X25519 exchange), ChaCha20-Poly1305 on
+  every packet with the header as associated data, and an RFC 6479 anti-replay
+  window;
+* delay-based congestion control after BTP (LEDBAT/GCC-style), with loss-based
+  AIMD and a fixed rate to compare;
+* :class:`Endpoint`, one end of the link (non-blocking, injectable socket and
+  clock).
+
+A bit flipped on the wire now fails the tag and becomes a loss.  Wrong
+*values* (a glitching sensor, an erroneous command: the paper's "human error")
+still arrive authenticated, so the predictors' rejection stays necessary.
+"""
+
+from ._congestion import (
+    AimdRate,
+    DelayBasedRate,
+    FixedRate,
+    QueueDelayEstimator,
+    RateController,
+    make_rate_controller,
+)
+from ._crypto import Initiator, Responder, SessionCipher
+from ._endpoint import Endpoint, Received, UdpSocket
+from ._keyfile import generate_keyfile, load_keyfile
+from ._replay import ReplayWindow
+from ._wire import (
+    DROP_GROUPS,
+    HEADER_LEN,
+    Button,
+    Command,
+    Drop,
+    Flag,
+    Header,
+    MsgType,
+    PacketRejected,
+    Reasoned,
+    SafetyState,
+    State,
+    Status,
+)
+
+__all__ = [
+    "AimdRate",
+    "Button",
+    "Command",
+    "DROP_GROUPS",
+    "DelayBasedRate",
+    "Drop",
+    "Endpoint",
+    "FixedRate",
+    "Flag",
+    "HEADER_LEN",
+    "Header",
+    "Initiator",
+    "MsgType",
+    "PacketRejected",
+    "QueueDelayEstimator",
+    "RateController",
+    "Reasoned",
+    "Received",
+    "ReplayWindow",
+    "Responder",
+    "SafetyState",
+    "SessionCipher",
+    "State",
+    "Status",
+    "UdpSocket",
+    "generate_keyfile",
+    "load_keyfile",
+    "make_rate_controller",
+]

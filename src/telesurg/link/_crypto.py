@@ -57,6 +57,7 @@ from ._wire import (
     MsgType,
     PacketRejected,
     pack_header,
+    pack_header_fields,
     split_handshake,
 )
 
@@ -74,8 +75,10 @@ _PSK_LEN = 32
 
 
 def _check_psk(psk: bytes) -> bytes:
-    if not isinstance(psk, bytes | bytearray) or len(psk) != _PSK_LEN:
-        raise ConfigError(f"the pre-shared key must be {_PSK_LEN} bytes, found {len(psk) if isinstance(psk, bytes | bytearray) else type(psk).__name__}")
+    if not isinstance(psk, bytes | bytearray):
+        raise ConfigError(f"the pre-shared key must be {_PSK_LEN} bytes, found a {type(psk).__name__}")
+    if len(psk) != _PSK_LEN:
+        raise ConfigError(f"the pre-shared key must be {_PSK_LEN} bytes, found {len(psk)}")
     return bytes(psk)
 
 
@@ -152,14 +155,21 @@ class SessionCipher:
         self._send_dir = send_direction
         self._recv_dir = 1 - send_direction
 
-    def seal(self, header: Header, plain: bytes) -> bytes:
-        """Assign the next sequence number to ``header`` and return the sealed datagram.
+    def seal(
+        self, mtype: int, flags: int, plain: bytes, send_time_ns: int, echo_time_ns: int = 0,
+        echo_hold_us: int = 0, rx_count: int = 0, rx_highest_seq32: int = 0, rx_qdelay_us: int = 0,
+    ) -> bytes:
+        """Seal one data message under the next sequence number; return the datagram.
 
-        ``header.seq`` and ``header.body_len`` are filled in here.
+        The header fields are those of :class:`~telesurg.link.Header` (the
+        session id, sequence number and body length are filled in here).
         """
-        self.seq += 1
-        head = pack_header(header._replace(seq=self.seq, body_len=len(plain) + TAG_LEN))
-        return head + self._send.encrypt(_NONCE.pack(self._send_dir, self.seq), plain, head)
+        seq = self.seq = self.seq + 1
+        head = pack_header_fields(
+            mtype, flags, len(plain) + TAG_LEN, self.session_id, seq, send_time_ns, echo_time_ns,
+            echo_hold_us, rx_count, rx_highest_seq32, rx_qdelay_us,
+        )
+        return head + self._send.encrypt(_NONCE.pack(self._send_dir, seq), plain, head)
 
     def open(self, datagram: bytes, header: Header) -> tuple[bytes, bool]:
         """Authenticate and decrypt a data datagram whose header has been checked.

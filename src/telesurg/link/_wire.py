@@ -86,6 +86,7 @@ __all__ = [
     "decode_body",
     "encode_body",
     "pack_header",
+    "pack_header_fields",
     "unpack_header",
 ]
 
@@ -239,6 +240,9 @@ class Header(NamedTuple):
     rx_qdelay_us: int = 0
 
 
+_new_header = tuple.__new__
+
+
 class Command(NamedTuple):
     """``COMMAND`` body: tool-tip pose in the port frame and the operator's buttons."""
 
@@ -322,10 +326,16 @@ BODY_LEN: dict[int, int] = {
 
 def pack_header(h: Header) -> bytes:
     """The 56 header bytes of ``h`` (fields assumed in range: the sender's own values)."""
-    return _HEADER.pack(
-        MAGIC, VERSION, h.type, h.flags, h.body_len, h.session_id, h.seq, h.send_time_ns,
-        h.echo_time_ns, h.echo_hold_us, h.rx_count, h.rx_highest_seq32, h.rx_qdelay_us,
-    )
+    return _HEADER.pack(MAGIC, VERSION, *h)
+
+
+def pack_header_fields(
+    mtype: int, flags: int, body_len: int, session_id: int, seq: int, send_time_ns: int, echo_time_ns: int,
+    echo_hold_us: int, rx_count: int, rx_highest_seq32: int, rx_qdelay_us: int,
+) -> bytes:
+    """:func:`pack_header` from the fields themselves (the sending hot path: no tuple built)."""
+    return _HEADER.pack(MAGIC, VERSION, mtype, flags, body_len, session_id, seq, send_time_ns, echo_time_ns,
+                        echo_hold_us, rx_count, rx_highest_seq32, rx_qdelay_us)
 
 
 def unpack_header(datagram: bytes) -> Header:
@@ -359,7 +369,8 @@ def unpack_header(datagram: bytes) -> Header:
             f"{MsgType(mtype).name} expects a {expected}-byte body, header says {body_len}, "
             f"datagram has {n - HEADER_LEN}",
         )
-    return Header(mtype, flags, body_len, session_id, seq, send_ns, echo_ns, hold_us, rx_count, rx_high, rx_q)
+    return _new_header(Header, (mtype, flags, body_len, session_id, seq, send_ns, echo_ns, hold_us, rx_count,
+                                rx_high, rx_q))
 
 
 def encode_body(mtype: int, body: Command | State | Reasoned | None) -> bytes:
@@ -384,10 +395,21 @@ def encode_body(mtype: int, body: Command | State | Reasoned | None) -> bytes:
     raise ProtocolError(f"message type {mtype} cannot carry a {type(body).__name__} body")
 
 
-def _check_floats(values: tuple, names: tuple[str, ...]) -> None:
+def _float_error(values: tuple, names: tuple[str, ...]) -> None:
+    """Raise for the first float field that is not finite with ``|x| <= MAX_ABS`` (the slow path)."""
     for name, v in zip(names, values, strict=False):
         if not -MAX_ABS <= v <= MAX_ABS:  # also false for NaN
             raise PacketRejected(Drop.MALFORMED, f"{name} must be finite and |x| <= {MAX_ABS:g}, found {v!r}")
+
+
+def _in_range(values: tuple) -> bool:
+    """Every value finite and within ``MAX_ABS`` (three C calls: ``NaN != NaN`` catches NaN)."""
+    total = sum(values)
+    return total == total and -MAX_ABS <= min(values) and max(values) <= MAX_ABS
+
+
+_T_COMMAND, _T_STATE, _T_HEARTBEAT = int(MsgType.COMMAND), int(MsgType.STATE), int(MsgType.HEARTBEAT)
+_T_REASONED = (int(MsgType.ESTOP), int(MsgType.BYE))
 
 
 def decode_body(mtype: int, plain: bytes) -> Command | State | Reasoned | None:
@@ -398,32 +420,40 @@ def decode_body(mtype: int, plain: bytes) -> Command | State | Reasoned | None:
     PacketRejected
         ``LENGTH`` or ``MALFORMED``, saying which field and what was found.
     """
-    if len(plain) != PLAIN_LEN.get(mtype, -1):
-        raise PacketRejected(Drop.LENGTH, f"body of {len(plain)} bytes for type {mtype}")
-    if mtype == MsgType.COMMAND:
-        cmd = Command._make(_COMMAND.unpack(plain))
-        _check_floats(cmd[:8], Command._fields)
-        norm = math.sqrt(cmd.qw * cmd.qw + cmd.qx * cmd.qx + cmd.qy * cmd.qy + cmd.qz * cmd.qz)
-        if abs(norm - 1.0) > QUAT_TOL:
-            raise PacketRejected(Drop.MALFORMED, f"orientation must be a unit quaternion, norm {norm!r}")
-        if cmd.buttons & ~KNOWN_BUTTONS:
-            raise PacketRejected(Drop.MALFORMED, f"unknown button bits 0x{cmd.buttons & ~KNOWN_BUTTONS:x}")
-        return cmd
-    if mtype == MsgType.STATE:
-        st = State._make(_STATE.unpack(plain))
-        _check_floats(st[:8], State._fields)
-        if st.safety_state > SafetyState.FAULT:
-            raise PacketRejected(Drop.MALFORMED, f"unknown safety state {st.safety_state}")
-        if st.status & ~KNOWN_STATUS:
-            raise PacketRejected(Drop.MALFORMED, f"unknown status bits 0x{st.status & ~KNOWN_STATUS:x}")
-        return st
-    if mtype == MsgType.HEARTBEAT:
-        return None
-    if mtype in (MsgType.ESTOP, MsgType.BYE):
-        (reason,) = _REASON.unpack(plain)
-        if reason > 0xFFFF:
-            raise PacketRejected(Drop.MALFORMED, f"reason code must be < 65536, found {reason}")
-        return Reasoned(reason)
+    try:
+        if mtype == _T_COMMAND:
+            values = _COMMAND.unpack(plain)
+            if not _in_range(values):  # the buttons (<= 7 when valid) ride along
+                _float_error(values, Command._fields)
+            _, _, _, w, x, y, z, _, buttons = values
+            norm2 = w * w + x * x + y * y + z * z
+            if not abs(norm2 - 1.0) <= 2.0 * QUAT_TOL:
+                raise PacketRejected(Drop.MALFORMED, f"orientation must be a unit quaternion, norm {math.sqrt(norm2)!r}")
+            if buttons & ~KNOWN_BUTTONS:
+                raise PacketRejected(Drop.MALFORMED, f"unknown button bits 0x{buttons & ~KNOWN_BUTTONS:x}")
+            return Command._make(values)
+        if mtype == _T_STATE:
+            values = _STATE.unpack(plain)
+            floats = values[:8]
+            if not _in_range(floats):
+                _float_error(floats, State._fields)
+            safety, status = values[8], values[9]
+            if safety > SafetyState.FAULT:
+                raise PacketRejected(Drop.MALFORMED, f"unknown safety state {safety}")
+            if status & ~KNOWN_STATUS:
+                raise PacketRejected(Drop.MALFORMED, f"unknown status bits 0x{status & ~KNOWN_STATUS:x}")
+            return State._make(values)
+        if mtype == _T_HEARTBEAT:
+            if plain:
+                raise PacketRejected(Drop.LENGTH, f"HEARTBEAT has no body, found {len(plain)} bytes")
+            return None
+        if mtype in _T_REASONED:
+            (reason,) = _REASON.unpack(plain)
+            if reason > 0xFFFF:
+                raise PacketRejected(Drop.MALFORMED, f"reason code must be < 65536, found {reason}")
+            return Reasoned(reason)
+    except struct.error:
+        raise PacketRejected(Drop.LENGTH, f"body of {len(plain)} bytes for type {mtype}") from None
     raise PacketRejected(Drop.TYPE, f"type {mtype} has no data body")
 
 

@@ -1,0 +1,45 @@
+"""``telesurg keygen``: a 0600 key, never overwritten without --force."""
+
+from __future__ import annotations
+
+import json
+import stat
+import sys
+from pathlib import Path
+
+import pytest
+
+from telesurg.cli import main
+from telesurg.link import load_keyfile
+
+
+def run(argv: list[str], capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch) -> tuple[int, str, str]:
+    monkeypatch.setattr(sys, "argv", ["telesurg", *argv])
+    code = 0
+    try:
+        main()
+    except SystemExit as exc:
+        code = int(exc.code or 0)
+    out, err = capsys.readouterr()
+    return code, out, err
+
+
+def test_keygen(tmp_path: Path, capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch) -> None:
+    key = tmp_path / "link.key"
+    code, out, _ = run(["keygen", str(key), "--json"], capsys, monkeypatch)
+    assert code == 0
+    assert json.loads(out) == {"keyfile": str(key), "mode": "0600"}
+    assert stat.S_IMODE(key.stat().st_mode) == 0o600
+    first = load_keyfile(key)
+    code, out, err = run(["keygen", str(key)], capsys, monkeypatch)
+    assert code == 2 and out == "" and "--force" in err and err.startswith("error:")
+    assert load_keyfile(key) == first
+    code, _, _ = run(["keygen", str(key), "--force"], capsys, monkeypatch)
+    assert code == 0 and load_keyfile(key) != first
+
+
+def test_keygen_names_shown_literally(tmp_path: Path, capsys: pytest.CaptureFixture[str],
+                                      monkeypatch: pytest.MonkeyPatch) -> None:
+    key = tmp_path / "k[/x].key"
+    code, _, err = run(["keygen", str(key)], capsys, monkeypatch)
+    assert code == 0 and "k[/x].key" in err
