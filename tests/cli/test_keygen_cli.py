@@ -40,6 +40,9 @@ def test_keygen(tmp_path: Path, capsys: pytest.CaptureFixture[str], monkeypatch:
 
 def test_keygen_names_shown_literally(tmp_path: Path, capsys: pytest.CaptureFixture[str],
                                       monkeypatch: pytest.MonkeyPatch) -> None:
-    key = tmp_path / "k[/x].key"
+    key = tmp_path / "k[red]x[bold].key"
     code, _, err = run(["keygen", str(key)], capsys, monkeypatch)
-    assert code == 0 and "k[/x].key" in err
+    assert code == 0 and "k[red]x[bold].key" in err
+    missing = tmp_path / "no[/x]dir" / "k.key"
+    code, _, err = run(["keygen", str(missing)], capsys, monkeypatch)
+    assert code == 2 and "no[/x]dir" in err and err.startswith("error:")

@@ -56,7 +56,9 @@ def main() -> None:
         msg = str(exc).replace("\n", " ")
         if isinstance(exc, OSError) and exc.filename:
             msg = f"{exc.filename}: {exc.strerror}"
-        _err.print(f"[red]error:[/red] {msg}", highlight=False, soft_wrap=True)
+        from rich.markup import escape
+
+        _err.print(f"[red]error:[/red] {escape(msg)}", highlight=False, soft_wrap=True)
         sys.exit(2)
 
 
