@@ -197,3 +197,25 @@ def test_bad_parameters() -> None:
         Endpoint(net.socket(M_ADDR), role="boss", psk=PSK)  # type: ignore[arg-type]
     with pytest.raises(ConfigError, match="32 bytes"):
         Endpoint(net.socket(M_ADDR), role="slave", psk=b"x")
+
+
+@pytest.mark.parametrize("accept_stale", [False, True])
+def test_held_back_packet_is_stale(net: FakeNet, accept_stale: bool) -> None:
+    clock = SimClock()
+    master, slave = pair(net, clock, accept_stale=accept_stale)
+    connect(master, slave)
+    held: list[bytes] = []
+    net.tap = lambda d, s, t: (held.append(d), [])[1] if not held else [d]
+    master.send(MsgType.COMMAND, cmd(1.0))  # held back by the tap
+    master.send(MsgType.COMMAND, cmd(2.0))
+    assert [r.body for r in slave.poll()] == [cmd(2.0)]
+    net.tap = None
+    net.socket(("127.0.0.1", 1)).sendto(b"", S_ADDR)  # keep the inbox API honest
+    net.inboxes[S_ADDR].append((held[0], M_ADDR))  # the held packet, from the genuine source
+    got = slave.poll()
+    if accept_stale:
+        assert [(r.body, r.stale) for r in got] == [(cmd(1.0), True)]
+    else:
+        assert got == []
+        assert slave.stats()["dropped_by_reason"]["stale"] == 1
+        assert slave.stats()["dropped"]["replay"] == 1

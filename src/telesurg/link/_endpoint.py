@@ -108,6 +108,10 @@ class Endpoint:
         The slave's handshake rate limit.
     window : int, default 1024
         Anti-replay window.
+    accept_stale : bool, default False
+        Deliver authentic packets older than one already accepted (flagged
+        ``stale``); by default they are dropped as ``STALE``: a held-back
+        command must never move the arm after a newer one.
     max_drain : int, default 256
         Datagrams read per :meth:`poll` at most, so a flood cannot stall the
         loop (the rest wait in the socket buffer or are dropped by the kernel).
@@ -129,6 +133,7 @@ class Endpoint:
         session_timeout_s: float = 1.0,
         handshakes_per_s: float = 20.0,
         window: int = 1024,
+        accept_stale: bool = False,
         max_drain: int = 256,
         rtt_samples: int = 65536,
     ) -> None:
@@ -153,6 +158,7 @@ class Endpoint:
         self._timeout_ns = int(session_timeout_s * 1e9)
         self._last_rx_ns: int | None = None
         self._window = window
+        self._accept_stale = bool(accept_stale)
         self._max_drain = max_drain
         self._session: SessionCipher | None = None
         self._pending: SessionCipher | None = None
@@ -276,6 +282,8 @@ class Endpoint:
         self._last_rx_ns = now
         self._on_timing(header, now)
         body = decode_body(mtype, plain)
+        if stale and not self._accept_stale:
+            raise PacketRejected(Drop.STALE, f"sequence {header.seq} is older than one already accepted")
         self._accepted[MsgType(mtype)] += 1
         return Received(mtype, body, header.seq, header.send_time_ns, now, stale)
 

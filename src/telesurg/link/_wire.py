@@ -194,12 +194,14 @@ class Drop(IntEnum):
     """A valid message this end does not take in its present state."""
     RATE = 13
     """A handshake over the rate limit."""
+    STALE = 14
+    """Authentic, but older than a packet already accepted (a reordered or held-back packet)."""
 
 
 #: Reason codes grouped as the runtime's JSON reports them.
 DROP_GROUPS: dict[str, tuple[Drop, ...]] = {
     "auth": (Drop.AUTH,),
-    "replay": (Drop.REPLAY,),
+    "replay": (Drop.REPLAY, Drop.STALE),
     "malformed": (Drop.TRUNCATED, Drop.MAGIC, Drop.TYPE, Drop.FLAGS, Drop.LENGTH, Drop.MALFORMED),
     "source": (Drop.SOURCE,),
     "session": (Drop.SESSION, Drop.VERSION, Drop.UNEXPECTED, Drop.RATE),
