@@ -12,13 +12,14 @@ from telesurg.channel import (
     Delay,
     GilbertElliottLoss,
     ImpairmentProxy,
+    Outage,
     impair,
 )
 from telesurg.errors import ConfigError
 
 FULL = ChannelConfig(
     loss=GilbertElliottLoss(p=0.05, r=0.2, k=0.95, h=0.1),
-    outages=[(1.0, 0.3)],
+    outages=(Outage(1.0, 0.3),),
     corruption=Corruption(0.12, "bitflip"),
     delay=Delay(0.02, "normal", 0.003, reorder_p=0.05, duplicate_p=0.05),
 )
@@ -113,7 +114,7 @@ def test_empty_datagram_passes_unchanged_and_is_not_counted_corrupted() -> None:
     proxy = ImpairmentProxy(ChannelConfig(corruption=Corruption(1.0, "bitflip")), np.random.default_rng(0))
     assert proxy.process_bytes(0.0, b"") == [(0.0, b"")]
     assert proxy.stats.corrupted == 0 and proxy.stats.delivered == 1
-    assert proxy.process_bytes(0.001, bytearray(b"\x00"))[0][1] != b"\x00"
+    assert proxy.process_bytes(0.001, b"\x00")[0][1] != b"\x00"
     assert proxy.stats.corrupted == 1
 
 

@@ -81,8 +81,10 @@ def test_invariants_under_a_random_overload() -> None:
     assert sent_bytes / (last - arrivals[0]) <= capacity * (1 + 1e-9)
     assert sent_bytes / (last - arrivals[0]) > 0.95 * capacity  # and it is kept busy
     counts = link.counts()
-    assert counts["offered"] == 5000 and counts["passed"] + counts["dropped"] == 5000
-    assert 0 < counts["mean_delay_ms"] <= counts["max_delay_ms"] <= 1e3 * queue / capacity + 1e-9
+    assert counts["offered"] == 5000 and counts["dropped"] == 5000 - link.passed
+    mean_ms, max_ms = counts["mean_delay_ms"], counts["max_delay_ms"]
+    assert isinstance(mean_ms, float) and isinstance(max_ms, float)
+    assert 0 < mean_ms <= max_ms <= 1e3 * queue / capacity + 1e-9
 
 
 def test_time_must_not_go_backwards() -> None:

@@ -4,7 +4,8 @@ from __future__ import annotations
 
 import socket
 import threading
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
+from typing import Any
 
 import pytest
 
@@ -66,7 +67,7 @@ def receiver() -> Iterator[_Receiver]:
         rx.close()
 
 
-def _sim() -> tuple[SimClock, object]:
+def _sim() -> tuple[SimClock, Callable[[float], Any]]:
     clock = SimClock(10**12)
     return clock, lambda s: clock.advance(round(s * 1e9))
 
@@ -173,4 +174,4 @@ def test_real_time_flood_to_localhost(receiver: _Receiver) -> None:
     assert 0.24 <= out["duration_s"] <= 0.5
     assert 0.9 * 500 <= out["sent"] <= 500 and out["sent"] + out["skipped"] >= 490
     assert out["bytes"] == 64 * out["sent"] and out["errors"] == 0
-    assert receiver.settle(out["sent"]) == out["sent"]
+    assert receiver.settle(int(out["sent"])) == out["sent"]

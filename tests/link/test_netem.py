@@ -246,7 +246,7 @@ def test_delays_are_honoured_on_the_wall_clock(peers) -> None:
 
 def test_an_outage_is_timed_from_the_proxy_start(peers) -> None:
     master, slave, _ = peers
-    config = NetemConfig(to_slave=ChannelConfig(outages=[Outage(0.25, 0.1)]))
+    config = NetemConfig(to_slave=ChannelConfig(outages=(Outage(0.25, 0.1),)))
     rng = np.random.default_rng(1)
     sent = [_datagram(i, 100, rng) for i in range(500)]
     with running(NetemProxy((LOOPBACK, 0), slave.address, config)) as proxy:
