@@ -29,7 +29,7 @@ packet from the peer (up to 1 kHz) and needs no clock synchronisation:
   ``d(rx_count) / dt`` the received rate;
 * ``rx_qdelay_us``: the peer's :class:`QueueDelayEstimator` of the forward
   queuing delay, from one-way delays with an unknown constant clock offset
-  (RFC 6817 sections 2.4.2 and 3.1).
+  (RFC 6817 section 2.4.2).
 
 Queuing-delay estimator (receiver side, RFC 6817 section 2.4.2)
 ----------------------------------------------------------------
@@ -48,20 +48,29 @@ from clock skew, which a 1-minute window turns into at most
 Delay-based law (:class:`DelayBasedRate`), once per feedback interval
 ---------------------------------------------------------------------
 The interval is ``max(interval_s, srtt)`` (20 ms by default on a LAN).  With
-``q`` the forward queuing delay (the peer's report, or the RTT's excess over
-its windowed minimum less one ``target`` allowed to the reverse direction,
-whichever is larger), ``p`` the interval's loss fraction and ``R`` its
-received rate:
+``q`` the forward queuing delay, ``p`` the loss fraction and ``R`` the
+interval's received rate:
 
 * ``p > loss_threshold`` (10 %, GCC section 6): ``rate *= 1 - p / 2``;
+  ``p`` is measured over epochs of at least :data:`LOSS_EPOCH_PACKETS` = 10
+  expected packets (one interval at 500 packets/s and more, several at low
+  rates), so a single loss is at most a 10 % loss fraction and does not
+  trigger it, and it acts once per epoch;
 * else ``q > target``: ``rate = min(rate, beta * R)`` with ``beta = 0.85``,
   GCC's over-use decrease to a fraction of what actually got through
   (section 5.5): it undercuts the bottleneck's share, so the queue drains;
-* else, unless ``p > loss_threshold / 5`` (GCC's 2 % hold band) or no new
-  packet of ours reached the peer in the interval,
+* else, unless the loss fraction of the last epoch or of the current one so
+  far is above ``loss_threshold / 5`` (GCC's 2 % hold band) or no new packet
+  of ours reached the peer in the interval,
   ``rate += gain_hz_per_s * dt * (target - q) / target``: LEDBAT's linear
   controller (section 2.4.2, ``off_target``) applied to the rate instead of
   the window, so the increase slows as the queue approaches the target.
+
+``q`` is the peer's report or, if larger, the excess of the interval's
+lowest RTT over the windowed minimum RTT less one ``target``: the reverse
+direction, if its own controller holds it at the target, then leaves the
+reading unchanged, and a peer whose reports are wrong (clock skew, a stale
+base) still cannot hide a growing RTT.
 
 After a decrease, the next may come only after one interval plus one RTT,
 when its effect has been seen (libwebrtc's "time to reduce further").  The
@@ -76,16 +85,30 @@ and again every such period while silent, down to the floor.
 
 Pacer
 -----
-Credit grows by ``rate * elapsed`` at every call of ``due`` (once per tick);
-a tick sends when the credit, one packet when full, would be reached within
-:data:`PACER_EARLY_S` = 0.25 ms (so a 1 kHz loop whose ticks jitter by up to
-a quarter tick still sends every tick at 1000 Hz).  At most one packet per
-call, so a 1 kHz tick at 400 Hz sends on 40 % of the ticks, with gaps of 2
-or 3 ticks; in general the gaps are ``floor`` or ``ceil`` of the period in
-ticks.  Credit beyond
-two packets (a pause: the caller was away longer than a period) is forgotten:
-the next tick sends and the following ones resume the regular spacing, never
-a burst.  The credit is kept in integers (mHz x ns), so counts are exact.
+Credit grows by ``rate * elapsed`` at every call of ``due`` (once per tick)
+and a packet costs one credit; a tick sends if the credit is at most
+:data:`PACER_EARLY_S` = 0.25 ms of credit short of one packet, so a 1 kHz
+loop whose ticks jitter by up to a quarter tick still sends on every tick at
+1000 Hz.  At most one packet per call: a 1 kHz tick at 400 Hz sends on 40 %
+of the ticks, with gaps of 2 or 3 ticks (in general ``floor`` or ``ceil`` of
+the period in ticks).  Credit beyond two packets (the caller was away for
+more than a period) is forgotten: the next tick sends and the following ones
+resume the regular spacing, never a burst.  The credit is an integer
+(mHz x ns), so counts are exact.
+
+Limitations
+-----------
+As for every delay-based controller (LEDBAT and GCC alike):
+
+* a route that becomes longer by more than the target reads as queuing
+  delay until the old minimum leaves the base history (under 60 s), and
+  the rate sinks towards the floor meanwhile;
+* a buffer shorter than the target never shows the target's delay: the
+  controller then falls back on the loss threshold;
+* loss-based flows sharing the bottleneck fill it anyway, and the
+  delay-based sender yields to them down to its floor (GCC's adaptive
+  threshold, section 5.4, trades delay for share there; a tele-operation
+  link is better served by a priority queue, e.g. DSCP EF).
 """
 
 from __future__ import annotations
@@ -105,6 +128,7 @@ __all__ = [
     "CURRENT_FILTER",
     "DelayBasedRate",
     "FixedRate",
+    "LOSS_EPOCH_PACKETS",
     "PACER_EARLY_S",
     "QueueDelayEstimator",
     "RateController",
@@ -117,6 +141,8 @@ BASE_INTERVAL_S = 6.0
 BASE_INTERVALS = 10
 #: Samples in the current-delay minimum filter (RFC 6817 CURRENT_FILTER).
 CURRENT_FILTER = 4
+#: Fewest packets of ours over which the delay-based controller measures a loss fraction.
+LOSS_EPOCH_PACKETS = 10
 #: How early a tick may be, s, and still send the packet that falls due just after it.
 PACER_EARLY_S = 250e-6
 
@@ -389,15 +415,20 @@ class _FeedbackMeter:
     """RTT, loss fraction, received rate and the peer's qdelay, per feedback interval.
 
     ``on_feedback`` returns True when an interval closes; the interval's
-    ``loss``, ``expected`` (packets of ours the peer's highest sequence
-    number moved by), ``recv_rate_hz``, ``dt_s`` and ``rtt_excess_ns`` are
-    then valid until the next close.
+    ``interval_loss``, ``expected`` (packets of ours the peer's highest
+    sequence number moved by), ``recv_rate_hz``, ``dt_s`` and
+    ``rtt_excess_ns`` are then valid until the next close.  ``loss`` is the
+    loss fraction of the last epoch of at least LOSS_EPOCH_PACKETS expected
+    packets; ``loss_new`` says whether that epoch closed with this interval,
+    ``epoch_loss`` is the loss fraction of the current epoch so far (this
+    interval included).
     """
 
     __slots__ = (
         "_interval_ns", "srtt_ns", "_rtt_min", "_rtt_lo_ns", "rtt_excess_ns", "qdelay_ns",
         "_count", "_high", "_count0", "_high0", "_t0_ns", "progress_ns",
-        "loss", "expected", "recv_rate_hz", "dt_s", "_sum_got", "_sum_expected",
+        "interval_loss", "epoch_loss", "loss", "loss_new", "expected", "recv_rate_hz", "dt_s",
+        "_epoch_got", "_epoch_expected", "_sum_got", "_sum_expected",
     )
 
     def __init__(self, interval_ns: int) -> None:
@@ -410,10 +441,12 @@ class _FeedbackMeter:
         self._count = self._high = self._count0 = self._high0 = 0
         self._t0_ns: int | None = None
         self.progress_ns: int | None = None
-        self.loss = 0.0
+        self.interval_loss = self.epoch_loss = self.loss = 0.0
+        self.loss_new = False
         self.expected = 0
         self.recv_rate_hz = 0.0
         self.dt_s = 0.0
+        self._epoch_got = self._epoch_expected = 0
         self._sum_got = self._sum_expected = 0
 
     @property
@@ -428,9 +461,7 @@ class _FeedbackMeter:
 
     @property
     def loss_total(self) -> float:
-        if self._sum_expected <= 0:
-            return 0.0
-        return min(1.0, max(0.0, 1.0 - self._sum_got / self._sum_expected))
+        return _loss_fraction(self._sum_got, self._sum_expected)
 
     def on_feedback(self, now_ns: int, rtt_ns: int | None, rx_count: int, rx_high: int, qdelay_ns: int) -> bool:
         if qdelay_ns >= 0:
@@ -472,9 +503,16 @@ class _FeedbackMeter:
             got = 0
         expected = (self._high - self._high0) & _U32
         self.expected = expected
-        self.loss = 0.0 if expected == 0 else min(1.0, max(0.0, 1.0 - got / expected))
+        self.interval_loss = _loss_fraction(got, expected)
         self._sum_got += got
         self._sum_expected += expected
+        self._epoch_got += got
+        self._epoch_expected += expected
+        self.epoch_loss = _loss_fraction(self._epoch_got, self._epoch_expected)
+        self.loss_new = self._epoch_expected >= LOSS_EPOCH_PACKETS
+        if self.loss_new:
+            self.loss = self.epoch_loss
+            self._epoch_got = self._epoch_expected = 0
         self.dt_s = (now_ns - t0) * 1e-9
         self.recv_rate_hz = got / self.dt_s
         rtt_min = self._rtt_min.value
@@ -483,6 +521,13 @@ class _FeedbackMeter:
         self._rtt_lo_ns = _NO_SAMPLE
         self._count0, self._high0 = self._count, self._high
         self._t0_ns = now_ns
+
+
+def _loss_fraction(got: int, expected: int) -> float:
+    """``1 - got / expected`` clamped to [0, 1] (late packets can make it negative); 0 if nothing was expected."""
+    if expected <= 0:
+        return 0.0
+    return min(1.0, max(0.0, 1.0 - got / expected))
 
 
 # --------------------------------------------------------------- controllers
@@ -548,6 +593,15 @@ class _MeteredRate:
             Low 32 bits of the highest sequence number of this end that the peer accepted.
         qdelay_ns : int
             The peer's estimate of the forward queuing delay, ns (``rx_qdelay_us * 1000``).
+
+        Notes
+        -----
+        The counters are compared modulo 2**32.  A report whose highest
+        sequence number is behind the last one by up to 1024 packets was
+        overtaken by a newer report and its counters are ignored; further
+        behind, the peer's counters restarted (a new session) and become the
+        new baseline.  Late packets counted after their interval can make an
+        interval's loss fraction negative: it is clamped to [0, 1].
         """
         meter = self._meter
         progress = meter.progress_ns
@@ -593,9 +647,10 @@ class _MeteredRate:
         -------
         dict of str to float
             ``rate_hz``; ``rtt_ms`` (smoothed, RFC 6298) and ``rtt_min_ms``
-            (windowed minimum), -1.0 until the first sample; ``loss`` (last
-            interval's forward loss fraction) and ``loss_total`` (since the
-            first report); ``qdelay_ms`` (the peer's latest report);
+            (windowed minimum), -1.0 until the first sample; ``loss`` (the
+            forward loss fraction of the last epoch of at least
+            LOSS_EPOCH_PACKETS packets) and ``loss_total`` (since the first
+            report); ``qdelay_ms`` (the peer's latest report);
             ``recv_rate_hz`` (last interval); ``decreases`` and
             ``feedback_timeouts`` (counts).
         """
@@ -642,8 +697,8 @@ class DelayBasedRate(_MeteredRate):
     interval_s : float, default 0.02
         Shortest feedback interval, s (the interval is ``max(interval_s, srtt)``).
     loss_threshold : float, default 0.1
-        Loss fraction of an interval above which the rate decreases, in (0, 1);
-        above a fifth of it the rate is held.
+        Loss fraction of an epoch of at least LOSS_EPOCH_PACKETS packets above
+        which the rate decreases, in (0, 1); above a fifth of it the rate is held.
     feedback_timeout_s : float, default 0.2
         Shortest time without progress in the peer's reports before the rate halves, s.
     initial_rate_hz : float, optional
@@ -683,13 +738,13 @@ class DelayBasedRate(_MeteredRate):
         target = self._target_ns
         q = max(meter.qdelay_ns, meter.rtt_excess_ns - target)
         loss = meter.loss
-        if loss > self._loss_threshold:
+        if meter.loss_new and loss > self._loss_threshold:
             if self._may_decrease(now_ns):
                 self._decrease(now_ns, self._rate * (1.0 - 0.5 * loss))
         elif q > target:
             if self._may_decrease(now_ns):
                 self._decrease(now_ns, self._beta * meter.recv_rate_hz)
-        elif meter.expected > 0 and loss <= self._loss_threshold / _LOSS_HOLD_DIVISOR:
+        elif meter.expected > 0 and max(loss, meter.epoch_loss) <= self._loss_threshold / _LOSS_HOLD_DIVISOR:
             dt_s = min(meter.dt_s, 2e-9 * meter.interval_ns)
             self._set_rate(self._rate + self._gain * dt_s * (target - q) / target)
 
@@ -749,7 +804,7 @@ class AimdRate(_MeteredRate):
 
     def _update(self, now_ns: int) -> None:
         meter = self._meter
-        if meter.loss > 0.0:
+        if meter.interval_loss > 0.0:
             if self._may_decrease(now_ns):
                 self._decrease(now_ns, self._rate * self._beta)
         elif meter.expected > 0:
