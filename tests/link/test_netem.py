@@ -338,6 +338,7 @@ def test_an_oversized_datagram_is_counted_and_the_proxy_goes_on(peers) -> None:
             master6.sock.sendto(bytes(65527), proxy.listen_address)  # fits IPv6, not IPv4
             master6.sock.sendto(b"after", proxy.listen_address)
             assert [d for _, d, _ in slave.wait_for(1)] == [b"after"]
+            assert _until(lambda: proxy.stats()["to_slave"]["pending"] == 0)
             s = proxy.stats()["to_slave"]
         assert (s["in"], s["oversize"], s["out"]) == (2, 1, 1)
     finally:

@@ -642,7 +642,6 @@ class NetemProxy:
             deliver_ns, _, index, datagram = heapq.heappop(heap)
             d = dirs[index]
             counts = d.counts
-            counts["pending"] -= 1
             d.lateness.add(now - deliver_ns)
             if index == 0:
                 sock, addr = self._relay, self._forward
@@ -656,6 +655,7 @@ class NetemProxy:
                 counts["out"] += 1
                 counts["out_bytes"] += len(datagram)
                 sent += 1
+            counts["pending"] -= 1  # after the send is counted: pending == 0 means settled
             now = clock.now_ns()
         return sent
 
