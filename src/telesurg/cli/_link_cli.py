@@ -96,7 +96,7 @@ def netem(
 ) -> None:
     """Relay UDP between master and slave through the channel model: loss, bursts, outage, delay, bit errors, a
     bottleneck queue. Datagrams to --listen from anyone but the master are cross traffic in the to_slave queue."""
-    from telesurg.link._netem import NetemConfig, NetemProxy
+    from telesurg.link import NetemConfig, NetemProxy
 
     listen_addr = _host_port("--listen", listen, allow_zero=True)
     forward_addr = _host_port("--forward", forward, allow_zero=False)
@@ -147,7 +147,7 @@ def flood(
     as_json: JsonOpt = False,
 ) -> None:
     """Bounded UDP background traffic to a loopback address (cross traffic for ``netem``); stops by itself."""
-    from telesurg.link._flood import flood as run_flood
+    from telesurg.link import flood as run_flood
 
     address = _host_port("--target", target, allow_zero=False)
     result: dict[str, Any] = dict(run_flood(address, rate_pps, size_bytes, duration_s, on_s=on_s, off_s=off_s))

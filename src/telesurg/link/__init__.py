@@ -13,13 +13,17 @@ bidirectional transport of its reference 44, Wirz et al. 2009):
 * delay-based congestion control after BTP (LEDBAT/GCC-style), with loss-based
   AIMD and a fixed rate to compare;
 * :class:`Endpoint`, one end of the link (non-blocking, injectable socket and
-  clock).
+  clock);
+* :class:`NetemProxy`, a live impairment relay applying the channel model of
+  :mod:`telesurg.channel` and a bottleneck of stated capacity with a drop-tail
+  queue, and :func:`flood`, bounded background traffic (loopback only).
 
 A bit flipped on the wire now fails the tag and becomes a loss.  Wrong
 *values* (a glitching sensor, an erroneous command: the paper's "human error")
 still arrive authenticated, so the predictors' rejection stays necessary.
 """
 
+from ._bottleneck import Bottleneck
 from ._congestion import (
     AimdRate,
     DelayBasedRate,
@@ -30,7 +34,9 @@ from ._congestion import (
 )
 from ._crypto import Initiator, Responder, SessionCipher
 from ._endpoint import Endpoint, Received, UdpSocket
+from ._flood import flood
 from ._keyfile import generate_keyfile, load_keyfile
+from ._netem import NetemConfig, NetemProxy
 from ._replay import ReplayWindow
 from ._wire import (
     DROP_GROUPS,
@@ -50,6 +56,7 @@ from ._wire import (
 
 __all__ = [
     "AimdRate",
+    "Bottleneck",
     "Button",
     "Command",
     "DROP_GROUPS",
@@ -62,6 +69,8 @@ __all__ = [
     "Header",
     "Initiator",
     "MsgType",
+    "NetemConfig",
+    "NetemProxy",
     "PacketRejected",
     "QueueDelayEstimator",
     "RateController",
@@ -74,6 +83,7 @@ __all__ = [
     "State",
     "Status",
     "UdpSocket",
+    "flood",
     "generate_keyfile",
     "load_keyfile",
     "make_rate_controller",
