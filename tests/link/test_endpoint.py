@@ -219,3 +219,24 @@ def test_held_back_packet_is_stale(net: FakeNet, accept_stale: bool) -> None:
         assert got == []
         assert slave.stats()["dropped_by_reason"]["stale"] == 1
         assert slave.stats()["dropped"]["replay"] == 1
+
+
+def test_each_datagram_stamped_when_read(net: FakeNet) -> None:
+    """A stall inside poll must not make a packet look received before it was sent."""
+    clock = SimClock()
+    master, slave = pair(net, clock)
+    connect(master, slave)
+    sock = slave.sock
+    real = sock.recvfrom
+    calls = {"n": 0}
+
+    def stalled_recvfrom(bufsize: int):  # noqa: ANN202
+        calls["n"] += 1
+        if calls["n"] == 1:  # the process stalls 7 ms after poll() started; meanwhile the master sends
+            clock.advance(7 * MS)
+            master.send(MsgType.COMMAND, cmd(9.0))
+        return real(bufsize)
+
+    sock.recvfrom = stalled_recvfrom  # type: ignore[method-assign]
+    (r,) = slave.poll()
+    assert r.recv_time_ns - r.send_time_ns >= 0

@@ -240,6 +240,7 @@ class Endpoint:
             self._last_hello_ns = now
             self._transmit(self._initiator.hello(now), MsgType.HELLO)
         out: list[Received] = []
+        clock = self.clock
         for _ in range(self._max_drain):
             try:
                 datagram, addr = self.sock.recvfrom(_RECV_BYTES)
@@ -248,6 +249,10 @@ class Endpoint:
             except OSError:  # e.g. ICMP port unreachable reported on a later call
                 self._recv_errors += 1
                 continue
+            # stamp each datagram when it is read: a stall inside this loop must not
+            # make a packet look received before it was sent (one such sample would
+            # set the queuing-delay estimator's base delay too low for a minute)
+            now = clock.now_ns()
             try:
                 got = self._handle(datagram, addr, now)
             except PacketRejected as exc:
