@@ -78,7 +78,7 @@ def _session() -> tuple[Endpoint, Endpoint, dict, SimClock, dict[str, list[bytes
     master.poll()
     genuine: dict[str, list[bytes]] = {"to_slave": [ms.sent[0]], "to_master": [ss.sent[0]]}
     cmd = Command(1.0, 2.0, 3.0, 1.0, 0.0, 0.0, 0.0, 0.5, int(Button.ENABLE))
-    st = State(0.1, 0.2, 5.0, 0.0, 0.0, 0.01, 12.0, 0.3, 1, 1)
+    st = State(0.1, 0.2, 5.0, 0.0, 0.0, 0.01, 0.5, -0.25, 12.0, 0.3, 1, 1)
     for _ in range(8):
         clock.advance(1_000_000)
         master.send(MsgType.COMMAND, cmd)

@@ -23,7 +23,7 @@ def _handshake(psk_m: bytes = PSK, psk_s: bytes = PSK) -> tuple[SessionCipher, S
     return m_sess, s_sess, hello, welcome
 
 
-def _seal(sess: SessionCipher, plain: bytes = b"x" * 40, mtype: MsgType = MsgType.STATE) -> bytes:
+def _seal(sess: SessionCipher, plain: bytes = b"x" * 48, mtype: MsgType = MsgType.STATE) -> bytes:
     return sess.seal(int(mtype), 0, plain, 5)
 
 
@@ -34,7 +34,7 @@ def test_both_ends_agree_and_talk() -> None:
     plain, stale = s.open(d, unpack_header(d))
     assert plain == b"c" * 36 and not stale
     d = _seal(s)
-    assert m.open(d, unpack_header(d))[0] == b"x" * 40
+    assert m.open(d, unpack_header(d))[0] == b"x" * 48
 
 
 def test_sessions_are_fresh() -> None:

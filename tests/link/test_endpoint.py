@@ -21,7 +21,7 @@ def cmd(z: float = 1.0) -> Command:
 
 
 def state(f: float = 1.0) -> State:
-    return State(0.0, 0.0, f, 0.0, 0.0, 0.0, 3.0, 0.125, 1, 1)
+    return State(0.0, 0.0, f, 0.0, 0.0, 0.0, 0.5, 0.25, 3.0, 0.125, 1, 1)
 
 
 def pair(net: FakeNet, clock: SimClock, **kw: object) -> tuple[Endpoint, Endpoint]:

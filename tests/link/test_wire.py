@@ -56,8 +56,9 @@ commands = st.builds(
     st.tuples(f32, f32, f32), unit_quaternions(), f32, st.integers(0, 7),
 )
 states = st.builds(
-    lambda w, d, e, s, status: State(*w, d, e, s, status),
-    st.tuples(f32, f32, f32, f32, f32, f32), f32, f32, st.sampled_from(list(SafetyState)), st.integers(0, 15),
+    lambda w, xy, d, e, s, status: State(*w, *xy, d, e, s, status),
+    st.tuples(f32, f32, f32, f32, f32, f32), st.tuples(f32, f32), f32, f32, st.sampled_from(list(SafetyState)),
+    st.integers(0, 15),
 )
 data_types = [MsgType.COMMAND, MsgType.STATE, MsgType.HEARTBEAT, MsgType.ESTOP, MsgType.BYE]
 
@@ -148,11 +149,12 @@ def test_malformed_command_fields_rejected(bad: Command) -> None:
     assert info.value.reason == Drop.MALFORMED
 
 
-@pytest.mark.parametrize(("field", "value"), [(0, float("nan")), (6, 1e9), (8, 6), (9, 1 << 8)])
+@pytest.mark.parametrize(("field", "value"), [(0, float("nan")), (6, 1e9), (9, float("inf")), (10, 6),
+                                               (11, 1 << 8)])
 def test_malformed_state_fields_rejected(field: int, value: float) -> None:
-    v: list[float] = [0.0] * 8 + [1, 1]
+    v: list[float] = [0.0] * 10 + [1, 1]
     v[field] = value
-    plain = struct.pack("!8fII", *v)
+    plain = struct.pack("!10fII", *v)
     with pytest.raises(PacketRejected) as info:
         decode_body(MsgType.STATE, plain)
     assert info.value.reason == Drop.MALFORMED
@@ -168,7 +170,7 @@ def test_encode_rejects_wrong_body_type() -> None:
     from telesurg.errors import ProtocolError
 
     with pytest.raises(ProtocolError, match="cannot carry"):
-        encode_body(MsgType.COMMAND, State(*([0.0] * 8), 0, 0))
+        encode_body(MsgType.COMMAND, State(*([0.0] * 10), 0, 0))
     with pytest.raises(ProtocolError, match="cannot encode"):
         encode_body(MsgType.COMMAND, _cmd(buttons=-1))
 

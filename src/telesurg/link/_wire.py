@@ -40,9 +40,11 @@ position in the port frame), ``qw, qx, qy, qz`` (orientation, unit
 quaternion), ``roll_rad`` (the wrist roll), then ``buttons`` (u32,
 :class:`Button`).
 
-``STATE`` (slave → master, 40 bytes): ``fx_N, fy_N, fz_N, tx_Nm, ty_Nm, tz_Nm``
-(sensed wrench), ``depth_mm``, ``tracking_error_mm``, then ``safety_state``
-(u32, :class:`SafetyState`) and ``status`` (u32, :class:`Status`).
+``STATE`` (slave → master, 48 bytes): ``fx_N, fy_N, fz_N, tx_Nm, ty_Nm, tz_Nm``
+(sensed wrench), ``x_mm, y_mm`` (the tool tip's lateral position in the port
+frame: what the operator sees), ``depth_mm`` (the tip's ``z``),
+``tracking_error_mm``, then ``safety_state`` (u32, :class:`SafetyState`) and
+``status`` (u32, :class:`Status`).
 
 ``HEARTBEAT``: empty.  ``ESTOP`` and ``BYE``: ``reason`` (u32, < 65536).
 
@@ -276,6 +278,8 @@ class State(NamedTuple):
     tx_Nm: float
     ty_Nm: float
     tz_Nm: float
+    x_mm: float
+    y_mm: float
     depth_mm: float
     tracking_error_mm: float
     safety_state: int
@@ -288,6 +292,11 @@ class State(NamedTuple):
     @property
     def torque_Nm(self) -> tuple[float, float, float]:
         return (self.tx_Nm, self.ty_Nm, self.tz_Nm)
+
+    @property
+    def tip_mm(self) -> tuple[float, float, float]:
+        """Tool-tip position in the port frame (``depth_mm`` is its ``z``)."""
+        return (self.x_mm, self.y_mm, self.depth_mm)
 
 
 class Reasoned(NamedTuple):
@@ -305,7 +314,7 @@ class Handshake(NamedTuple):
 
 
 _COMMAND = struct.Struct("!8fI")
-_STATE = struct.Struct("!8fII")
+_STATE = struct.Struct("!10fII")
 _REASON = struct.Struct("!I")
 _HANDSHAKE_BODY = NONCE_LEN + KEY_LEN + MAC_LEN
 
@@ -436,10 +445,10 @@ def decode_body(mtype: int, plain: bytes) -> Command | State | Reasoned | None:
             return Command._make(values)
         if mtype == _T_STATE:
             values = _STATE.unpack(plain)
-            floats = values[:8]
+            floats = values[:10]
             if not _in_range(floats):
                 _float_error(floats, State._fields)
-            safety, status = values[8], values[9]
+            safety, status = values[10], values[11]
             if safety > SafetyState.FAULT:
                 raise PacketRejected(Drop.MALFORMED, f"unknown safety state {safety}")
             if status & ~KNOWN_STATUS:
