@@ -72,7 +72,8 @@ def _session() -> tuple[Endpoint, Endpoint, dict, SimClock, dict[str, list[bytes
     clock = SimClock(10**12)
     ms, ss = _Sock(M_ADDR, net), _Sock(S_ADDR, net)
     slave = Endpoint(ss, role="slave", psk=PSK, clock=clock, handshakes_per_s=1e9)
-    master = Endpoint(ms, role="master", psk=PSK, peer=S_ADDR, clock=clock)
+    # no re-handshake during the run: every HELLO the slave sees after this is a fuzzed one
+    master = Endpoint(ms, role="master", psk=PSK, peer=S_ADDR, clock=clock, session_timeout_s=1e6)
     master.poll()
     slave.poll()
     master.poll()
