@@ -107,12 +107,11 @@ def run(calls: int = 200_000) -> dict[str, Any]:
     a.peer, b.peer = b, a
     slave = Endpoint(b, role="slave", psk=PSK, clock=clock)
     master = Endpoint(a, role="master", psk=PSK, peer=("127.0.0.1", 1), clock=clock)
+    master.poll()  # HELLO
+    slave.poll()  # WELCOME
     master.poll()
-    slave.poll()
-    a.box.clear()
-    b.box.clear()
-    # the slave's peer address in this fake is fixed; patch the handshake peer to it
-    master.poll()
+    if not master.established:
+        raise RuntimeError("the benchmark's in-memory handshake did not complete")
     results["endpoint_send"] = _summary(_time(lambda: master.send(MsgType.COMMAND, CMD), calls))
     b.box.clear()
 
@@ -132,6 +131,8 @@ def run(calls: int = 200_000) -> dict[str, Any]:
     results["seal_plus_open_median_us"] = seal_open
     results["share_of_1kHz_period"] = seal_open / 1000.0
     results["accepted_in_send_poll"] = slave.stats()["accepted"]
+    if results["accepted_in_send_poll"] < calls:
+        raise RuntimeError("send + poll did not deliver every packet")
     return results
 
 

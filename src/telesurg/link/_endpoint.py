@@ -53,6 +53,10 @@ Body = Command | State | Reasoned | None
 
 #: Receive buffer: larger datagrams are truncated by the kernel and then rejected.
 _RECV_BYTES = 2048
+# plain ints in the hot path (enum arithmetic and construction cost ~1 µs a call)
+_ECHO, _REPORT = int(Flag.ECHO), int(Flag.REPORT)
+_ECHO_REPORT = _ECHO | _REPORT
+_HELLO = int(MsgType.HELLO)
 
 
 class UdpSocket(Protocol):
@@ -165,8 +169,8 @@ class Endpoint:
         self._last_hello_ns: int | None = None
         self._reset_peer_state()
         self._drops = dict.fromkeys(Drop, 0)
-        self._accepted = dict.fromkeys(MsgType, 0)
-        self._sent = dict.fromkeys(MsgType, 0)
+        self._accepted = dict.fromkeys((int(t) for t in MsgType), 0)
+        self._sent = dict.fromkeys((int(t) for t in MsgType), 0)
         self._paced_out = 0
         self._send_errors = 0
         self._recv_errors = 0
@@ -289,7 +293,7 @@ class Endpoint:
         body = decode_body(mtype, plain)
         if stale and not self._accept_stale:
             raise PacketRejected(Drop.STALE, f"sequence {header.seq} is older than one already accepted")
-        self._accepted[MsgType(mtype)] += 1
+        self._accepted[mtype] += 1
         return Received(mtype, body, header.seq, header.send_time_ns, now, stale)
 
     def _on_timing(self, header: Header, now: int) -> None:
@@ -298,24 +302,24 @@ class Endpoint:
             self._peer_recv_ns = now
         self._qdelay.on_packet(now, header.send_time_ns)
         rtt = None
-        if header.flags & Flag.ECHO:
+        if header.flags & _ECHO:
             rtt = now - header.echo_time_ns - 1000 * header.echo_hold_us
             if rtt >= 0:
                 self._rtt_ns.append(rtt)
             else:
                 rtt = None
-        if self.controller is not None and header.flags & Flag.REPORT:
+        if self.controller is not None and header.flags & _REPORT:
             self.controller.on_feedback(now, rtt, header.rx_count, header.rx_highest_seq32,
                                         header.rx_qdelay_us * 1000)
 
     def _handshake(self, datagram: bytes, header: Header, addr: Any, now: int) -> None:
-        if header.type == MsgType.HELLO:
+        if header.type == _HELLO:
             if self._responder is None:
                 raise PacketRejected(Drop.UNEXPECTED, "the master does not answer HELLO")
             welcome, pending = self._responder.on_hello(datagram, header, addr, now, window=self._window)
             self._pending = pending
             self._transmit(welcome, MsgType.WELCOME, addr)
-            self._accepted[MsgType.HELLO] += 1
+            self._accepted[_HELLO] += 1
             return
         if self._initiator is None:
             raise PacketRejected(Drop.UNEXPECTED, "the slave does not take WELCOME")
@@ -325,10 +329,10 @@ class Endpoint:
         self._last_rx_ns = now
         self._sessions += 1
         self._reset_peer_state()
-        self._accepted[MsgType.WELCOME] += 1
+        self._accepted[int(MsgType.WELCOME)] += 1
 
     # -------------------------------------------------------------- sending
-    def _transmit(self, datagram: bytes, mtype: MsgType, addr: Any = None) -> bool:
+    def _transmit(self, datagram: bytes, mtype: int, addr: Any = None) -> bool:
         try:
             self.sock.sendto(datagram, self.peer if addr is None else addr)
         except OSError:  # a full buffer or an unreachable peer: a loss, not a crash
@@ -373,13 +377,13 @@ class Endpoint:
         flags = 0
         echo = hold = 0
         if self._peer_recv_ns is not None:
-            flags = int(Flag.ECHO | Flag.REPORT)
+            flags = _ECHO_REPORT
             echo = self._peer_send_ns
             hold = saturate_u32((now - self._peer_recv_ns) // 1000)
         datagram = session.seal(mtype, flags, plain, now, echo, hold, self._rx_count,
                                 session.window.highest & U32, self._qdelay.qdelay_us_u32())
         addr = self.peer if self.role == "master" else session.peer
-        return self._transmit(datagram, MsgType(mtype), addr)
+        return self._transmit(datagram, mtype, addr)
 
     # ----------------------------------------------------------- statistics
     def rtt_percentiles_ms(self) -> dict[str, float | None]:
@@ -402,11 +406,11 @@ class Endpoint:
             "established": self.established,
             "sessions": self._sessions,
             "accepted": sum(v for k, v in self._accepted.items() if k not in HANDSHAKE_TYPES),
-            "accepted_by_type": {k.name.lower(): v for k, v in self._accepted.items()},
+            "accepted_by_type": {MsgType(k).name.lower(): v for k, v in self._accepted.items()},
             "dropped": {group: sum(drops[r] for r in reasons) for group, reasons in DROP_GROUPS.items()},
             "dropped_by_reason": {k.name.lower(): v for k, v in drops.items()},
             "sent": sum(self._sent.values()),
-            "sent_by_type": {k.name.lower(): v for k, v in self._sent.items()},
+            "sent_by_type": {MsgType(k).name.lower(): v for k, v in self._sent.items()},
             "paced_out": self._paced_out,
             "send_errors": self._send_errors,
             "recv_errors": self._recv_errors,
