@@ -82,13 +82,13 @@ def station(role: str, controller: str | None, duration_s: float, peer_port: int
     t0 = time.monotonic_ns()
     for _ in range(n_ticks):
         tick = sched.wait()
-        if tick.index >= n_ticks:
+        if tick.slot >= n_ticks:
             break
         got = ep.poll()
-        fresh[tick.index] = any(r.type == want for r in got)
+        fresh[tick.slot] = any(r.type == want for r in got)
         owd += [(r.recv_time_ns - t0, r.recv_time_ns - r.send_time_ns) for r in got]
-        sent[tick.index] = ep.send(mtype, body)
-        if tick.index % 10 == 0:
+        sent[tick.slot] = ep.send(mtype, body)
+        if tick.slot % 10 == 0:
             m = ctl.metrics() if ctl is not None else {}
             trace.append(((time.monotonic_ns() - t0) * 1e-9, m.get("rate_hz", 1000.0), m.get("rtt_ms", -1.0),
                           m.get("qdelay_ms", -1.0), m.get("loss", -1.0), m.get("decreases", -1.0),

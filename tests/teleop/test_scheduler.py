@@ -32,7 +32,7 @@ def test_on_the_grid_and_no_drift() -> None:
     s.start(0)
     for k in range(1000):
         t = s.wait()
-        assert t.index == k and t.deadline_ns == k * MS and t.skipped == 0
+        assert t.slot == k and t.deadline_ns == k * MS and t.skipped == 0
         assert 0 <= t.lateness_ns <= 2_000
         clock.advance(300_000)  # the tick's work
     st = s.stats()
@@ -53,9 +53,9 @@ def test_a_stall_skips_slots_and_never_bursts() -> None:
     s.wait()
     clock.advance(int(5.5 * MS))  # a 5.5 ms stall inside tick 0
     t = s.wait()
-    assert t.skipped == 4 and t.index == 5 and 0 <= t.lateness_ns - MS // 2 <= 5_000
+    assert t.skipped == 4 and t.slot == 5 and 0 <= t.lateness_ns - MS // 2 <= 5_000
     nxt = s.wait()
-    assert nxt.index == 6 and nxt.deadline_ns == 6 * MS and 0 <= nxt.lateness_ns <= 2_000
+    assert nxt.slot == 6 and nxt.deadline_ns == 6 * MS and 0 <= nxt.lateness_ns <= 2_000
     st = s.stats()
     assert st["skipped"] == 4 and st["ticks"] == 3
     assert st["rate_hz"] == pytest.approx(3 / 7e-3)
@@ -79,9 +79,12 @@ def test_bad_parameters(period: float, spin: float) -> None:
 
 @pytest.mark.slow
 def test_wall_clock_loose_bounds() -> None:
-    s = Scheduler(1e-3)
-    for _ in range(2000):
-        s.wait()
-    st = s.stats()
-    assert st["rate_hz"] >= 950
-    assert st["lateness_us"]["p99"] < 500
+    """2 s on the wall clock: loose bounds only, one retry (a shared 2-core VM stalls at random)."""
+    for _attempt in range(2):
+        s = Scheduler(1e-3)
+        for _ in range(2000):
+            s.wait()
+        st = s.stats()
+        if st["rate_hz"] >= 950 and st["lateness_us"]["p99"] < 500:
+            return
+    pytest.fail(f"two attempts below the loose bounds (>= 950 Hz, p99 < 500 us): last {st}")

@@ -33,8 +33,8 @@ OVERRUN_NS = 1_000_000
 class Tick(NamedTuple):
     """One tick of the scheduler."""
 
-    index: int
-    """Slot on the grid (``deadline = t0 + index * period``); skipped slots are not returned."""
+    slot: int
+    """Slot on the grid (``deadline = t0 + slot * period``); skipped slots are not returned."""
     deadline_ns: int
     lateness_ns: int
     """Wake time minus deadline, ns (>= 0 up to the clock's resolution)."""
@@ -83,9 +83,12 @@ class Scheduler:
         self.overruns = 0
 
     def start(self, t0_ns: int | None = None) -> None:
-        """Set the grid's origin (default: now); the first tick is at ``t0``."""
+        """Start a new grid at ``t0_ns`` (default: now) and new statistics; the first tick is at ``t0``."""
         self._t0 = self.clock.now_ns() if t0_ns is None else int(t0_ns)
         self._k = -1
+        self._n = 0
+        self.skipped = 0
+        self.overruns = 0
 
     def wait(self) -> Tick:
         """Wait for the next slot's deadline and return the tick."""
