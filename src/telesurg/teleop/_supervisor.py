@@ -1,0 +1,865 @@
+"""The slave's safety supervisor: a latched state machine between the link and the arm.
+
+Every slave tick (1 kHz) calls :meth:`Supervisor.step` with what happened (the
+tool-tip command that arrived, or ``None``; the master's ESTOP and REARM bits;
+the arm's measured tip, depth, force and joint status) and gets back what the
+arm may do this tick (:class:`SupervisorOutput`).  The states are the wire's
+:class:`telesurg.link.SafetyState`, so the slave reports exactly the state it
+is in.  It implements the "degradation ladder" (fresh → predicted → hold →
+safe stop) that none of the open-source anchors has, with dVRK-style latched
+faults, and is independent of the link's own checks (a command that arrives
+authenticated may still be wrong: Alemzadeh et al. 2016).
+
+Frame and units
+---------------
+Positions are the tool tip in the port frame, mm: ``z`` is the trocar
+(insertion) axis, positive into the patient, the skin at ``z = 0``.  The
+measured ``depth_mm`` (from the arm's depth estimate) is what the limits and
+the retract stop use; every *target* is a port-frame position, so the depth
+wall is the plane ``z = depth_limit_mm`` (the paper's 45 mm maximum
+permissible depth, section 3.2).  Retraction moves along ``-z``.
+
+States and transitions
+----------------------
+``gap`` is the time since the last *accepted* command (rejected commands are
+missing).  Thresholds are compared on integer nanoseconds:
+
+==============  ==============  ========================================  ================================
+from            to              when                                      reason
+==============  ==============  ========================================  ================================
+IDLE            FRESH           first accepted command, within            ``"first command"``
+                                ``rearm_tolerance_mm`` of the tip
+FRESH           PREDICTING      no command, ``gap >= fresh_s``            ``"command stale"``
+FRESH, PRED.    HOLD            no command, ``gap > hold_after_s``        ``"prediction horizon exceeded"``
+FRESH … HOLD    RETRACT         no command, ``gap > retract_after_s``     ``"link lost"``
+PRED., HOLD     FRESH           accepted command (HOLD: within            ``"fresh command"``
+                                ``resume_tolerance_mm`` of the hold)
+HOLD            FAULT           accepted command farther than             ``"command jump after hold"``
+                                ``resume_tolerance_mm`` from the hold
+RETRACT         FAULT           accepted command                          ``"link returned after retract"``
+any but FAULT   FAULT           ESTOP from either side                    ``"estop"``
+any but FAULT   FAULT           ``joints_ok`` false                       ``"joint limit"``
+any but FAULT   FAULT           ``|force_N| > force_limit_N``             ``"force limit"``
+any but FAULT   FAULT           measured tip outside the workspace box    ``"workspace"``
+any but FAULT   FAULT           ``depth_mm > depth_limit_mm +             ``"depth limit"``
+                                depth_margin_mm``
+FAULT           FAULT           the motion changes inside FAULT (below)   ``"estop"``, ``"joint limit"``,
+                                                                          ``"force limit"``,
+                                                                          ``"workspace"``, ``"depth limit"``
+FAULT           FRESH           REARM rising edge, and safe (below)       ``"rearm"``
+FRESH … HOLD    IDLE            ``bye`` (a BYE, or a clean local stop)    ``"bye"``
+==============  ==============  ========================================  ================================
+
+Nothing else changes the state: FAULT is left only by ``"rearm"``, RETRACT
+only to FAULT.  ``Transition.detail`` carries the numbers (the gap, the
+force, the distance, …).
+
+A tick may skip rungs (a 60 ms scheduler stall goes FRESH → HOLD directly);
+the reason names the rung reached.  With the defaults on a 1 ms grid and the
+last command at ``t``: FRESH through ``t + 1 ms`` (one lost packet is bridged
+by the last command), PREDICTING from ``t + 2 ms`` through ``t + 50 ms``, HOLD
+from ``t + 51 ms`` through ``t + 500 ms``, RETRACT from ``t + 501 ms``.  A gap
+of up to ``hold_after_s`` (25 ms stalls included, which the runtime bridges
+with PED) never reaches HOLD.  Limits are checked in every state, before
+anything else, with NaN counting as a violation.  When several are violated
+at once the reason is the first of estop, joint limit, force limit,
+workspace, depth limit; the detail lists them all.
+
+What the arm does (``target_mm``)
+---------------------------------
+* FRESH: the last accepted command, wall-clamped, reached through a rate
+  limiter of ``max_speed_mm_per_s`` from the previous target.  The limiter
+  makes every entry into FRESH (engage, resume after HOLD, re-arm, the end of
+  a prediction) continuous: the tolerances bound how far the command may be,
+  the limiter how fast the arm gets there.  Commands that pass the speed check
+  never saturate it once caught up.  A tick with no command but
+  ``gap < fresh_s`` repeats the last command.
+* PREDICTING: ``None`` and ``use_prediction``; ``horizon_s`` is the gap, to
+  inflate the predictor's covariance.  The station must pass its prediction
+  through :meth:`Supervisor.guard_prediction`, which clamps it to the wall and
+  the box and rate-limits it like a command, so a prediction can neither go
+  deeper than the wall nor jump.  A tick whose prediction was not guarded
+  makes the supervisor forget the setpoint: the next origin is the measured tip.
+* HOLD: the last setpoint (the last guarded prediction or command; the
+  measured tip if unknown), captured at entry: zero velocity.
+* RETRACT: each tick, from the measured tip, ``retract_speed_mm_per_s · dt``
+  along ``-z``, never past ``retract_to_depth_mm`` (the step is bounded by the
+  measured remaining depth); once ``depth_mm <= retract_to_depth_mm`` the tip
+  is captured and held.  Working from the tip means a tool held back by tissue
+  is never pulled harder than one step ahead of where it is.
+* IDLE: the measured tip at entry (the first tick after :meth:`reset`, or
+  the BYE tick): the arm does not move.
+* FAULT: *hold where the arm is* (the measured tip) for estop, joint, force,
+  workspace faults and a command jump after hold; dVRK powers off, we hold,
+  which is the safe choice for a trocar in tissue.  For the depth limit alone,
+  *retract to the wall* (``depth_limit_mm``) at ``retract_speed_mm_per_s``,
+  then hold.  A fault entered from RETRACT (the link came back) *keeps
+  retracting* to ``retract_to_depth_mm``: the defined behaviour on loss of
+  communication is to leave the patient, and a link that flickers back must
+  not leave the tool half-way with nobody in control (the surgeon may stop it
+  by re-arming mid-way).  Inside FAULT, a new estop, joint, force or
+  workspace violation stops any retraction (hold at the tip; a stopped fault
+  never starts moving again by itself), and a depth excursion while holding
+  but not stopped starts a retraction to the wall; each such change is
+  recorded as a FAULT → FAULT transition.  The link ladder does not apply in
+  FAULT: a latched fault does not start automatic motion when the link drops.
+
+Depth: a command beyond the wall is clamped to it (``z = depth_limit_mm``)
+and counted in ``clamped_commands``; only the *measured* depth faults, and
+only beyond ``depth_limit_mm + depth_margin_mm`` (tracking error at the wall
+must not fault).  Every commanded or guarded target is at most as deep as the
+wall; a hold pose is the last such target or where the arm already is; a
+retract target is never deeper than the measured tip.
+
+Command validity (independent of the network's checks): a command with a
+non-finite coordinate (``"non-finite"``), outside the workspace box after the
+wall clamp (``"workspace"``), or whose step from the previous accepted command
+implies a speed above ``max_speed_mm_per_s`` (``"speed"``, the raw commands
+compared, so a surgeon pushing past the wall is not rejected) is rejected,
+counted in ``rejected_commands`` and treated as missing.  The first command of
+a session (IDLE) has no predecessor; instead it must lie within
+``rearm_tolerance_mm`` of the measured tip (``"far from tip"``), so engaging
+never makes the arm jump.  A BYE ends the command stream (the next session
+engages afresh); BYE is ignored in RETRACT and FAULT.
+
+Re-arm: FAULT is left only to FRESH, on a *rising edge* of the REARM bit in
+an accepted command (a bit held at fault entry, or stuck, must be released
+first, so a re-arm is always a new, explicit request), and only if
+
+* the link has been fresh for at least ``rearm_fresh_s``: measured from the
+  first accepted command after the last tick that saw its latest command
+  ``fresh_s`` old or more (the ticks the ladder calls stale; one lost packet
+  at the defaults does not break the streak, two do);
+* no ESTOP is asserted and no limit is violated (the depth here without the
+  margin: it must be within the wall);
+* the (clamped) command is within ``rearm_tolerance_mm`` of the measured tip.
+
+A refused request is counted in ``rearm_refusals`` by reason (``"estop"``,
+the limit reasons, ``"link not fresh"``, ``"command far from tip"``, checked
+in that order), described in ``last_rearm_refusal``, and leaves the fault
+latched.  :meth:`Supervisor.reset` refuses to clear a latched fault.
+
+IDLE after a BYE holds the tool where it is, in the patient or not: the
+master chose to stop, and IDLE never moves the arm.
+
+The clutch needs nothing here: the master keeps sending the frozen slave
+target while clutched, so the link stays fresh.
+
+Cost: one step is a few µs of plain-float arithmetic with no allocation
+beyond the output tuple (the target is a read-only view of a buffer the
+supervisor overwrites each tick: copy it to keep it).
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+from dataclasses import asdict, dataclass
+from math import isfinite, sqrt
+from typing import Any, NamedTuple
+
+import numpy as np
+
+from telesurg.errors import ConfigError, SafetyError
+from telesurg.link import SafetyState
+
+__all__ = ["Supervisor", "SupervisorOutput", "SupervisorParams", "Transition"]
+
+_IDLE = SafetyState.IDLE
+_FRESH = SafetyState.FRESH
+_PREDICTING = SafetyState.PREDICTING
+_HOLD = SafetyState.HOLD
+_RETRACT = SafetyState.RETRACT
+_FAULT = SafetyState.FAULT
+
+# Motion modes (what the target does), independent of the state's name.
+_FOLLOW = 0  # rate-limited toward the last accepted command
+_PREDICT = 1  # the station's guarded prediction
+_STAY = 2  # the captured pose
+_WITHDRAW = 3  # retract along -z toward a goal depth, then stay
+
+#: Rejection reasons of commands (keys of ``rejected_commands``).
+_REJECT_REASONS = ("non-finite", "workspace", "speed", "far from tip")
+#: Limit reasons in priority order (FAULT reasons and re-arm refusals).
+_LIMIT_REASONS = ("estop", "joint limit", "force limit", "workspace", "depth limit")
+_REFUSAL_REASONS = (*_LIMIT_REASONS, "link not fresh", "command far from tip")
+_PREDICTION_FIXES = ("non-finite", "clamped", "rate limited")
+_INF = math.inf
+_new_output = tuple.__new__  # SupervisorOutput without the NamedTuple's keyword handling (the 1 kHz path)
+
+
+class Transition(NamedTuple):
+    """One change of state (or of the motion inside FAULT)."""
+
+    t_s: float
+    """Time of the tick, s (the caller's clock: ``t_ns * 1e-9``)."""
+    from_state: SafetyState
+    to_state: SafetyState
+    reason: str
+    """A fixed string (the module table); tests and logs match on it."""
+    detail: str = ""
+    """Human-readable numbers behind the reason (e.g. ``"force 83.1 N > 80 N"``)."""
+
+
+class SupervisorOutput(NamedTuple):
+    """What the arm may do this tick."""
+
+    state: SafetyState
+    target_mm: np.ndarray | None
+    """Setpoint, port frame, mm, shape (3,), read-only and overwritten by the next step;
+    ``None`` in PREDICTING (use the prediction, through :meth:`Supervisor.guard_prediction`)."""
+    use_prediction: bool
+    horizon_s: float
+    """Time since the last accepted command, s (``inf`` before the first)."""
+    transition: Transition | None
+
+
+def _finite(name: str, value: Any) -> float:
+    if isinstance(value, bool) or not isinstance(value, int | float | np.integer | np.floating):
+        raise ConfigError(f"{name} must be a number, found {value!r}")
+    v = float(value)
+    if not math.isfinite(v):
+        raise ConfigError(f"{name} must be finite, found {value!r}")
+    return v
+
+
+def _vec3(name: str, value: Any) -> tuple[float, float, float]:
+    try:
+        items = list(value)
+    except TypeError:
+        raise ConfigError(f"{name} must be 3 numbers (x, y, z) in mm, found {value!r}") from None
+    if len(items) != 3:
+        raise ConfigError(f"{name} must be 3 numbers (x, y, z) in mm, found {len(items)}: {value!r}")
+    x, y, z = (_finite(f"{name}[{i}]", v) for i, v in enumerate(items))
+    return (x, y, z)
+
+
+@dataclass(frozen=True)
+class SupervisorParams:
+    """Limits and timings of the supervisor (validated at construction).
+
+    Parameters
+    ----------
+    fresh_s : float, default 0.002
+        A command is fresh for this long after it is accepted (``gap < fresh_s``);
+        2 ms on a 1 ms grid bridges one lost packet with the last command.
+    hold_after_s : float, default 0.050
+        Longest prediction horizon: HOLD once ``gap > hold_after_s``.
+    retract_after_s : float, default 0.5
+        RETRACT once ``gap > retract_after_s``.
+    retract_speed_mm_per_s : float, default 5.0
+        Speed of every retraction along ``-z``.
+    retract_to_depth_mm : float, default 0.0
+        Depth a link-loss retraction stops at (0: out of the patient).
+    depth_limit_mm : float, default 45.0
+        The depth wall (the paper's maximum permissible depth, section 3.2):
+        commands are clamped to it.
+    depth_margin_mm : float, default 1.0
+        FAULT when the measured depth exceeds ``depth_limit_mm`` by more than this.
+    force_limit_N : float, default 80.0
+        FAULT when the norm of the measured force exceeds it (the paper's
+        penetration peaks are 59.6–73.1 N).
+    max_speed_mm_per_s : float, default 100.0
+        Fastest accepted command stream, and the rate limit of every target.
+    workspace_min_mm, workspace_max_mm : (float, float, float)
+        Workspace box in the port frame, mm; defaults (-50, -50, -100) and
+        (50, 50, 50) are placeholders to set from the arm's calibrated reach.
+        The box must contain the wall plane and the retract depth.
+    resume_tolerance_mm : float, default 2.0
+        HOLD → FRESH only if the command is this close to the hold pose.
+    rearm_tolerance_mm : float, default 2.0
+        Engage (IDLE) and re-arm (FAULT) only if the command is this close to the tip.
+    rearm_fresh_s : float, default 0.1
+        Re-arm only after the link has been fresh for this long.
+
+    Raises
+    ------
+    ConfigError
+        A value that is not a finite number, or an inconsistent set (the
+        timings must increase, the box must hold the wall, …).
+    """
+
+    fresh_s: float = 0.002
+    hold_after_s: float = 0.050
+    retract_after_s: float = 0.5
+    retract_speed_mm_per_s: float = 5.0
+    retract_to_depth_mm: float = 0.0
+    depth_limit_mm: float = 45.0
+    depth_margin_mm: float = 1.0
+    force_limit_N: float = 80.0
+    max_speed_mm_per_s: float = 100.0
+    workspace_min_mm: tuple[float, float, float] = (-50.0, -50.0, -100.0)
+    workspace_max_mm: tuple[float, float, float] = (50.0, 50.0, 50.0)
+    resume_tolerance_mm: float = 2.0
+    rearm_tolerance_mm: float = 2.0
+    rearm_fresh_s: float = 0.1
+
+    def __post_init__(self) -> None:
+        for name in (
+            "fresh_s", "hold_after_s", "retract_after_s", "retract_speed_mm_per_s", "retract_to_depth_mm",
+            "depth_limit_mm", "depth_margin_mm", "force_limit_N", "max_speed_mm_per_s",
+            "resume_tolerance_mm", "rearm_tolerance_mm", "rearm_fresh_s",
+        ):  # fmt: skip
+            object.__setattr__(self, name, _finite(name, getattr(self, name)))
+        lo = _vec3("workspace_min_mm", self.workspace_min_mm)
+        hi = _vec3("workspace_max_mm", self.workspace_max_mm)
+        object.__setattr__(self, "workspace_min_mm", lo)
+        object.__setattr__(self, "workspace_max_mm", hi)
+        for name in (
+            "fresh_s", "retract_speed_mm_per_s", "depth_limit_mm", "force_limit_N", "max_speed_mm_per_s",
+            "resume_tolerance_mm", "rearm_tolerance_mm",
+        ):  # fmt: skip
+            if not getattr(self, name) > 0:
+                raise ConfigError(f"{name} must be > 0, found {getattr(self, name)!r}")
+        for name in ("depth_margin_mm", "rearm_fresh_s"):
+            if not getattr(self, name) >= 0:
+                raise ConfigError(f"{name} must be >= 0, found {getattr(self, name)!r}")
+        if not self.fresh_s < self.hold_after_s < self.retract_after_s:
+            raise ConfigError(
+                "timings must satisfy fresh_s < hold_after_s < retract_after_s, found "
+                f"{self.fresh_s!r}, {self.hold_after_s!r}, {self.retract_after_s!r}"
+            )
+        for i, axis in enumerate("xyz"):
+            if not lo[i] < hi[i]:
+                raise ConfigError(
+                    f"workspace_min_mm[{i}] ({axis}) must be < workspace_max_mm[{i}], found {lo[i]} >= {hi[i]}"
+                )
+        if not lo[2] <= self.retract_to_depth_mm < self.depth_limit_mm:
+            raise ConfigError(
+                "retract_to_depth_mm must lie in [workspace_min_mm[2], depth_limit_mm), found "
+                f"{self.retract_to_depth_mm!r} (box from {lo[2]}, wall at {self.depth_limit_mm})"
+            )
+        if not hi[2] >= self.depth_limit_mm:
+            raise ConfigError(
+                f"workspace_max_mm[2] must be >= depth_limit_mm (a command clamped to the wall must lie in the box), "
+                f"found {hi[2]} < {self.depth_limit_mm}"
+            )
+
+    def to_dict(self) -> dict[str, Any]:
+        """The parameters as JSON-ready values (the boxes as lists)."""
+        d = asdict(self)
+        d["workspace_min_mm"] = list(self.workspace_min_mm)
+        d["workspace_max_mm"] = list(self.workspace_max_mm)
+        return d
+
+
+class Supervisor:
+    """The slave's safety supervisor (see the module docstring for every rule).
+
+    Parameters
+    ----------
+    params : SupervisorParams, default SupervisorParams()
+    history : int, default 100_000
+        Transitions kept in :attr:`transitions` (the most recent);
+        :attr:`transition_count` counts them all.
+
+    Attributes
+    ----------
+    state : SafetyState
+    rejected_commands : dict[str, int]
+        Rejected commands by reason (``"non-finite"``, ``"workspace"``, ``"speed"``, ``"far from tip"``).
+    rearm_refusals : dict[str, int]
+        Refused re-arm requests by reason.
+    last_rearm_refusal : str
+        Detail of the last refusal (``""`` if none).
+    clamped_commands : int
+        Accepted commands clamped to the depth wall.
+    prediction_fixes : dict[str, int]
+        Guarded predictions that were non-finite, clamped (wall or box) or rate limited.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> sup = Supervisor()
+    >>> sup.reset(0)
+    >>> tip, f = np.array([0.0, 0.0, 10.0]), np.zeros(3)
+    >>> out = sup.step(1_000_000, tip, rearm=False, estop=False, tip_mm=tip, depth_mm=10.0,
+    ...                force_N=f, joints_ok=True)
+    >>> out.state.name, out.transition.reason
+    ('FRESH', 'first command')
+    """
+
+    __slots__ = (
+        "params", "state", "ticks", "transition_count", "rejected_commands", "rearm_refusals",
+        "last_rearm_refusal", "clamped_commands", "prediction_fixes",
+        "_fresh_ns", "_hold_ns", "_retract_ns", "_rearm_fresh_ns", "_wall", "_fault_depth", "_force2", "_vmax",
+        "_vret", "_resume2", "_rearm2", "_lo", "_hi", "_box", "_buf", "_out", "_transitions", "_time_in_state",
+        "_mode", "_t_prev_ns", "_dt_s", "_x", "_y", "_z", "_known", "_ox", "_oy", "_oz", "_goal_mm", "_stopped",
+        "_have_cmd", "_rx", "_ry", "_rz", "_cx", "_cy", "_cz", "_t_cmd_ns", "_streak_ns", "_streak_broken",
+        "_rearm_prev",
+    )  # fmt: skip
+
+    def __init__(self, params: SupervisorParams | None = None, *, history: int = 100_000) -> None:
+        p = SupervisorParams() if params is None else params
+        if not isinstance(p, SupervisorParams):
+            raise ConfigError(f"params must be a SupervisorParams, found {type(p).__name__}")
+        if isinstance(history, bool) or not isinstance(history, int) or history < 1:
+            raise ConfigError(f"history must be an int >= 1, found {history!r}")
+        self.params = p
+        self._fresh_ns = int(round(p.fresh_s * 1e9))
+        self._hold_ns = int(round(p.hold_after_s * 1e9))
+        self._retract_ns = int(round(p.retract_after_s * 1e9))
+        self._rearm_fresh_ns = int(round(p.rearm_fresh_s * 1e9))
+        self._wall = p.depth_limit_mm
+        self._fault_depth = p.depth_limit_mm + p.depth_margin_mm
+        self._force2 = p.force_limit_N * p.force_limit_N
+        self._vmax = p.max_speed_mm_per_s
+        self._vret = p.retract_speed_mm_per_s
+        self._resume2 = p.resume_tolerance_mm * p.resume_tolerance_mm
+        self._rearm2 = p.rearm_tolerance_mm * p.rearm_tolerance_mm
+        self._lo = p.workspace_min_mm
+        self._hi = p.workspace_max_mm
+        self._box = (*p.workspace_min_mm, *p.workspace_max_mm)
+        self._buf = np.zeros(3)
+        self._out = self._buf.view()
+        self._out.flags.writeable = False
+        self._transitions: deque[Transition] = deque(maxlen=history)
+        self._clear()
+
+    # -- state ---------------------------------------------------------------------------------
+
+    def _clear(self) -> None:
+        self.state: SafetyState = _IDLE
+        self._mode = _STAY
+        self._t_prev_ns: int | None = None
+        self._dt_s = 0.0
+        # The last setpoint (the hold pose in HOLD/IDLE/FAULT-hold); _known is False until the
+        # first tick captures the tip, and after a PREDICTING tick whose prediction was not guarded.
+        self._x = self._y = self._z = 0.0
+        self._known = False
+        self._ox = self._oy = self._oz = 0.0  # origin of this PREDICTING tick's guard
+        self._goal_mm = 0.0  # depth a withdrawal stops at
+        self._stopped = False  # FAULT: no more automatic motion until re-arm
+        # The command stream: last accepted raw command (speed check), its wall-clamped value
+        # (the FOLLOW goal), its time, and the start of the current fresh streak (broken by any
+        # tick whose last command is fresh_s old or more: the ticks the ladder calls stale).
+        self._have_cmd = False
+        self._rx = self._ry = self._rz = 0.0
+        self._cx = self._cy = self._cz = 0.0
+        self._t_cmd_ns = 0
+        self._streak_ns = 0
+        self._streak_broken = False
+        self._rearm_prev = True
+        self._transitions.clear()
+        self.transition_count = 0
+        self.ticks = 0
+        self.rejected_commands = dict.fromkeys(_REJECT_REASONS, 0)
+        self.rearm_refusals = dict.fromkeys(_REFUSAL_REASONS, 0)
+        self.last_rearm_refusal = ""
+        self.clamped_commands = 0
+        self.prediction_fixes = dict.fromkeys(_PREDICTION_FIXES, 0)
+        self._time_in_state = [0.0] * len(SafetyState)
+
+    def reset(self, t_ns: int) -> None:
+        """Start a session at ``t_ns`` in IDLE (counters and transitions cleared).
+
+        The first :meth:`step` may be at ``t_ns``; the tip it reports becomes the IDLE pose.
+
+        Raises
+        ------
+        SafetyError
+            In FAULT: a latched fault is left only through a re-arm (construct a new
+            supervisor for a new session after a power cycle).
+        """
+        if self.state is _FAULT:
+            raise SafetyError("reset() refused in FAULT: a latched fault is cleared only by a re-arm from the master")
+        self._clear()
+        self._t_prev_ns = int(t_ns)
+
+    @property
+    def transitions(self) -> list[Transition]:
+        """The most recent transitions (up to ``history``), oldest first."""
+        return list(self._transitions)
+
+    def time_in_state_s(self) -> dict[str, float]:
+        """Time spent in each state since :meth:`reset`, s (each interval to the state it began in)."""
+        return {s.name: self._time_in_state[s] for s in SafetyState}
+
+    def _go(self, t_ns: int, to: SafetyState, reason: str, detail: str = "") -> Transition:
+        tr = Transition(t_ns * 1e-9, self.state, to, reason, detail)
+        self._transitions.append(tr)
+        self.transition_count += 1
+        self.state = to
+        return tr
+
+    # -- the tick ------------------------------------------------------------------------------
+
+    def step(
+        self,
+        t_ns: int,
+        command: np.ndarray | None,
+        *,
+        rearm: bool,
+        estop: bool,
+        tip_mm: np.ndarray,
+        depth_mm: float,
+        force_N: np.ndarray,
+        joints_ok: bool,
+        bye: bool = False,
+    ) -> SupervisorOutput:
+        """Advance one tick.
+
+        Parameters
+        ----------
+        t_ns : int
+            Time of the tick, ns (never earlier than the previous tick).
+        command : ndarray of shape (3,) or None
+            Tool-tip command in the port frame, mm, that arrived this tick
+            (authenticated and decoded by the link), or ``None``.
+        rearm : bool
+            The REARM button bit of ``command`` (ignored without a command).
+        estop : bool
+            ESTOP from either side (a master ESTOP packet or the slave's own).
+        tip_mm : ndarray of shape (3,)
+            Measured tool tip, port frame, mm.
+        depth_mm : float
+            Measured insertion depth, mm.
+        force_N : ndarray of shape (3,)
+            Measured force at the tool, N.
+        joints_ok : bool
+            All joints within their limits.
+        bye : bool, default False
+            The master said BYE (or the slave stops cleanly): FRESH, PREDICTING
+            and HOLD go to IDLE; ignored in RETRACT and FAULT.
+
+        Returns
+        -------
+        SupervisorOutput
+
+        Raises
+        ------
+        SafetyError
+            Before :meth:`reset`, or if time went backwards.
+        """
+        tp = self._t_prev_ns
+        if tp is None or t_ns < tp:
+            raise SafetyError(
+                "call reset(t_ns) before step()" if tp is None else f"time went backwards: t_ns={t_ns} < previous {tp}"
+            )
+        dt = (t_ns - tp) * 1e-9
+        self._t_prev_ns = t_ns
+        self._dt_s = dt
+        state = self.state
+        self._time_in_state[state] += dt
+        self.ticks += 1
+        tx, ty, tz = tip_mm.tolist()
+        if not self._known:
+            self._x, self._y, self._z = tx, ty, tz
+            self._known = True
+        x0, y0, z0, x1, y1, z1 = self._box
+
+        # 1. Is there a valid command this tick?
+        new = False
+        have_cmd = self._have_cmd
+        if command is not None:
+            cx, cy, cz = command.tolist()
+            why = None
+            if not (isfinite(cx) and isfinite(cy) and isfinite(cz)):
+                why = "non-finite"
+            else:
+                wall = self._wall
+                gz = cz if cz <= wall else wall
+                if not (x0 <= cx <= x1 and y0 <= cy <= y1 and z0 <= gz <= z1):
+                    why = "workspace"
+                elif have_cmd:
+                    reach = self._vmax * (t_ns - self._t_cmd_ns) * 1e-9
+                    dx, dy, dz = cx - self._rx, cy - self._ry, cz - self._rz
+                    if dx * dx + dy * dy + dz * dz > reach * reach:
+                        why = "speed"
+                elif state is _IDLE:
+                    dx, dy, dz = cx - tx, cy - ty, gz - tz
+                    if dx * dx + dy * dy + dz * dz > self._rearm2:
+                        why = "far from tip"
+            if why is None:
+                new = True
+                if not have_cmd or self._streak_broken:
+                    self._streak_ns = t_ns
+                    self._streak_broken = False
+                self._have_cmd = have_cmd = True
+                self._t_cmd_ns = t_ns
+                self._rx, self._ry, self._rz = cx, cy, cz
+                self._cx, self._cy, self._cz = cx, cy, gz
+                if gz != cz:
+                    self.clamped_commands += 1
+            else:
+                self.rejected_commands[why] += 1
+        if not new and have_cmd and t_ns - self._t_cmd_ns >= self._fresh_ns:
+            self._streak_broken = True  # a tick with a stale command ends the fresh streak
+        edge = False
+        if new:
+            edge = rearm and not self._rearm_prev
+            self._rearm_prev = rearm
+
+        # 2. Limits on the measurements (written so that NaN is a violation).
+        fx, fy, fz = force_N.tolist()
+        stop_cause = None
+        if estop:
+            stop_cause = "estop"
+        elif not joints_ok:
+            stop_cause = "joint limit"
+        elif not fx * fx + fy * fy + fz * fz <= self._force2:
+            stop_cause = "force limit"
+        elif not (x0 <= tx <= x1 and y0 <= ty <= y1 and z0 <= tz <= z1):
+            stop_cause = "workspace"
+        too_deep = not depth_mm <= self._fault_depth
+
+        # 3. The state machine.
+        tr = None
+        if state is _FAULT:
+            tr = self._fault_tick(t_ns, edge, stop_cause, too_deep, tip_mm, depth_mm, force_N, joints_ok)
+        elif stop_cause is not None or too_deep:
+            tr = self._enter_fault(t_ns, stop_cause, too_deep, tip_mm, depth_mm, force_N, joints_ok)
+        elif state is _FRESH or state is _PREDICTING or state is _HOLD:
+            if bye:
+                tr = self._go(t_ns, _IDLE, "bye")
+                self._x, self._y, self._z = tx, ty, tz
+                self._mode = _STAY
+                self._have_cmd = have_cmd = False
+            elif new:
+                if state is not _FRESH:
+                    tr = self._resume(t_ns, state, tx, ty, tz)
+            else:
+                tr = self._ladder(t_ns, state)
+        elif state is _RETRACT:
+            if new:
+                tr = self._go(t_ns, _FAULT, "link returned after retract")
+                self._stopped = False
+                self._rearm_prev = True
+        elif new and not bye:  # IDLE
+            tr = self._go(t_ns, _FRESH, "first command")
+            self._mode = _FOLLOW
+
+        # 4. The target.
+        mode = self._mode
+        horizon = (t_ns - self._t_cmd_ns) * 1e-9 if have_cmd else _INF
+        if mode == _FOLLOW:
+            x, y, z = self._x, self._y, self._z
+            dx, dy, dz = self._cx - x, self._cy - y, self._cz - z
+            d2 = dx * dx + dy * dy + dz * dz
+            reach = self._vmax * dt
+            if d2 <= reach * reach:
+                x, y, z = self._cx, self._cy, self._cz
+            else:
+                k = reach / sqrt(d2)
+                x, y, z = x + k * dx, y + k * dy, z + k * dz
+            self._x, self._y, self._z = x, y, z
+        elif mode == _PREDICT:
+            self._ox, self._oy, self._oz = self._x, self._y, self._z
+            self._known = False
+            return _new_output(SupervisorOutput, (self.state, None, True, horizon, tr))
+        elif mode == _WITHDRAW:
+            left = depth_mm - self._goal_mm
+            if left <= 0.0:
+                x, y, z = tx, ty, tz
+                self._mode = _STAY
+            else:
+                reach = self._vret * dt
+                x, y, z = tx, ty, tz - (reach if reach < left else left)
+            self._x, self._y, self._z = x, y, z
+        else:
+            x, y, z = self._x, self._y, self._z
+        buf = self._buf
+        buf[0] = x
+        buf[1] = y
+        buf[2] = z
+        return _new_output(SupervisorOutput, (self.state, self._out, False, horizon, tr))
+
+    def _resume(self, t_ns: int, state: SafetyState, tx: float, ty: float, tz: float) -> Transition:
+        """An accepted command in PREDICTING or HOLD: back to FRESH, or FAULT on a jump after HOLD."""
+        if state is _HOLD:
+            dx, dy, dz = self._cx - self._x, self._cy - self._y, self._cz - self._z
+            d = sqrt(dx * dx + dy * dy + dz * dz)
+            if not d <= self.params.resume_tolerance_mm:
+                detail = (
+                    f"command {d:.3f} mm from the hold pose > resume_tolerance_mm {self.params.resume_tolerance_mm}"
+                )
+                return self._enter_stop(t_ns, "command jump after hold", detail, tx, ty, tz)
+        self._mode = _FOLLOW
+        return self._go(t_ns, _FRESH, "fresh command")
+
+    def _ladder(self, t_ns: int, state: SafetyState) -> Transition | None:
+        """No command in FRESH, PREDICTING or HOLD: the rung the gap has reached."""
+        gap = t_ns - self._t_cmd_ns
+        if gap < self._fresh_ns:
+            return None  # FRESH: repeat the last command
+        if gap <= self._hold_ns:
+            if state is _PREDICTING:
+                return None
+            self._mode = _PREDICT
+            return self._go(t_ns, _PREDICTING, "command stale", f"gap {gap * 1e-6:.3f} ms")
+        if gap <= self._retract_ns:
+            if state is _HOLD:
+                return None
+            self._mode = _STAY
+            return self._go(t_ns, _HOLD, "prediction horizon exceeded", f"gap {gap * 1e-6:.3f} ms")
+        self._mode = _WITHDRAW
+        self._goal_mm = self.params.retract_to_depth_mm
+        return self._go(t_ns, _RETRACT, "link lost", f"gap {gap * 1e-6:.3f} ms")
+
+    def guard_prediction(self, prediction_mm: np.ndarray) -> np.ndarray:
+        """Bound this PREDICTING tick's prediction; the result is the setpoint the arm may use.
+
+        The prediction is clamped to the depth wall and the workspace box, then
+        limited to ``max_speed_mm_per_s`` from the previous setpoint; a
+        non-finite prediction holds the previous setpoint.  Calling it again in
+        the same tick bounds the new value from the same origin.
+
+        Parameters
+        ----------
+        prediction_mm : ndarray of shape (3,)
+            The station's predicted tool tip, port frame, mm.
+
+        Returns
+        -------
+        ndarray of shape (3,)
+            Read-only view, overwritten by the next call or step.
+
+        Raises
+        ------
+        SafetyError
+            If the last step did not return ``use_prediction``.
+        """
+        if self._mode != _PREDICT:
+            raise SafetyError(
+                f"guard_prediction() is only valid after a PREDICTING step, the state is {self.state.name}"
+            )
+        ox, oy, oz = self._ox, self._oy, self._oz
+        px, py, pz = prediction_mm.tolist()
+        if not (math.isfinite(px) and math.isfinite(py) and math.isfinite(pz)):
+            self.prediction_fixes["non-finite"] += 1
+            px, py, pz = ox, oy, oz
+        else:
+            x0, y0, z0, x1, y1, _ = self._box
+            z1 = self._wall  # the box's top is validated to lie at or beyond the wall
+            qx = x0 if px < x0 else x1 if px > x1 else px
+            qy = y0 if py < y0 else y1 if py > y1 else py
+            qz = z0 if pz < z0 else z1 if pz > z1 else pz
+            if qx != px or qy != py or qz != pz:
+                self.prediction_fixes["clamped"] += 1
+                px, py, pz = qx, qy, qz
+            dx, dy, dz = px - ox, py - oy, pz - oz
+            d2 = dx * dx + dy * dy + dz * dz
+            reach = self._vmax * self._dt_s
+            if d2 > reach * reach:
+                self.prediction_fixes["rate limited"] += 1
+                k = reach / math.sqrt(d2)
+                px, py, pz = ox + k * dx, oy + k * dy, oz + k * dz
+        self._x, self._y, self._z = px, py, pz
+        self._known = True
+        buf = self._buf
+        buf[0] = px
+        buf[1] = py
+        buf[2] = pz
+        return self._out
+
+    # -- faults (rare paths) -------------------------------------------------------------------
+
+    def _detail(
+        self,
+        stop_cause: str | None,
+        too_deep: bool,
+        tip_mm: np.ndarray,
+        depth_mm: float,
+        force_N: np.ndarray,
+        joints_ok: bool,
+    ) -> str:
+        p = self.params
+        parts = []
+        if stop_cause == "estop":
+            parts.append("ESTOP")
+        if not joints_ok:
+            parts.append("a joint outside its limits")
+        f = float(np.linalg.norm(force_N))
+        if not f <= p.force_limit_N:
+            parts.append(f"|force| {f:.2f} N > force_limit_N {p.force_limit_N}")
+        t = [float(v) for v in tip_mm]
+        if not all(lo <= v <= hi for lo, v, hi in zip(self._lo, t, self._hi, strict=True)):
+            parts.append(f"tip ({t[0]:.2f}, {t[1]:.2f}, {t[2]:.2f}) mm outside the workspace box")
+        if too_deep:
+            parts.append(
+                f"depth {depth_mm:.3f} mm > depth_limit_mm {p.depth_limit_mm} + depth_margin_mm {p.depth_margin_mm}"
+            )
+        return "; ".join(parts)
+
+    def _enter_stop(self, t_ns: int, reason: str, detail: str, tx: float, ty: float, tz: float) -> Transition:
+        tr = self._go(t_ns, _FAULT, reason, detail)
+        self._x, self._y, self._z = tx, ty, tz
+        self._mode = _STAY
+        self._stopped = True
+        self._rearm_prev = True
+        return tr
+
+    def _enter_fault(
+        self, t_ns: int, stop_cause: str | None, too_deep: bool, tip_mm: np.ndarray, depth_mm: float,
+        force_N: np.ndarray, joints_ok: bool,
+    ) -> Transition:  # fmt: skip
+        detail = self._detail(stop_cause, too_deep, tip_mm, depth_mm, force_N, joints_ok)
+        if stop_cause is not None:
+            tx, ty, tz = tip_mm.tolist()
+            return self._enter_stop(t_ns, stop_cause, detail, tx, ty, tz)
+        tr = self._go(t_ns, _FAULT, "depth limit", detail)
+        self._stopped = False
+        self._rearm_prev = True
+        if not (self._mode == _WITHDRAW and self._goal_mm <= self._wall):
+            self._mode = _WITHDRAW
+            self._goal_mm = self._wall
+        return tr
+
+    def _fault_tick(
+        self, t_ns: int, edge: bool, stop_cause: str | None, too_deep: bool, tip_mm: np.ndarray,
+        depth_mm: float, force_N: np.ndarray, joints_ok: bool,
+    ) -> Transition | None:  # fmt: skip
+        tr = None
+        if stop_cause is not None and not self._stopped:
+            detail = self._detail(stop_cause, too_deep, tip_mm, depth_mm, force_N, joints_ok)
+            tx, ty, tz = tip_mm.tolist()
+            tr = self._enter_stop(t_ns, stop_cause, detail, tx, ty, tz)
+        elif too_deep and not self._stopped and self._mode != _WITHDRAW:
+            detail = self._detail(stop_cause, too_deep, tip_mm, depth_mm, force_N, joints_ok)
+            tr = self._go(t_ns, _FAULT, "depth limit", detail)
+            self._mode = _WITHDRAW
+            self._goal_mm = self._wall
+        if not edge:
+            return tr
+        p = self.params
+        refusal, detail = None, ""
+        if stop_cause is not None or not depth_mm <= p.depth_limit_mm:
+            refusal = stop_cause if stop_cause is not None else "depth limit"
+            detail = self._detail(stop_cause, not depth_mm <= p.depth_limit_mm, tip_mm, depth_mm, force_N, joints_ok)
+        elif t_ns - self._streak_ns < self._rearm_fresh_ns:
+            refusal = "link not fresh"
+            detail = f"fresh for {(t_ns - self._streak_ns) * 1e-9:.3f} s < rearm_fresh_s {p.rearm_fresh_s}"
+        else:
+            tx, ty, tz = tip_mm.tolist()
+            d = math.sqrt((self._cx - tx) ** 2 + (self._cy - ty) ** 2 + (self._cz - tz) ** 2)
+            if d > p.rearm_tolerance_mm:
+                refusal = "command far from tip"
+                detail = f"command {d:.3f} mm from the tip > rearm_tolerance_mm {p.rearm_tolerance_mm}"
+        if refusal is not None:
+            self.rearm_refusals[refusal] += 1
+            self.last_rearm_refusal = f"{refusal}: {detail}"
+            return tr
+        self._stopped = False
+        self._mode = _FOLLOW
+        return self._go(t_ns, _FRESH, "rearm")
+
+    # -- reporting -----------------------------------------------------------------------------
+
+    def to_dict(self) -> dict[str, Any]:
+        """Parameters, state, counters and transitions as JSON-ready values."""
+        return {
+            "params": self.params.to_dict(),
+            "state": self.state.name,
+            "ticks": self.ticks,
+            "time_in_state_s": self.time_in_state_s(),
+            "rejected_commands": dict(self.rejected_commands),
+            "clamped_commands": self.clamped_commands,
+            "prediction_fixes": dict(self.prediction_fixes),
+            "rearm_refusals": dict(self.rearm_refusals),
+            "last_rearm_refusal": self.last_rearm_refusal,
+            "transition_count": self.transition_count,
+            "transitions": [
+                {"t_s": t.t_s, "from": t.from_state.name, "to": t.to_state.name, "reason": t.reason, "detail": t.detail}
+                for t in self._transitions
+            ],
+        }
