@@ -1,5 +1,35 @@
-"""Tele-operation runtime: stations, devices, supervisor, scheduler and logs (being built)."""
+"""Tele-operation runtime: stations, devices, safety supervisor, 1 kHz scheduler and the live loop.
 
+The paper's system runs master and slave as two programs at 1 kHz over UDP
+(Fig. 6); this package holds what runs there:
+
+* :class:`Scheduler` — sleep-then-spin ticks on an absolute monotonic grid;
+* :class:`Supervisor` — the slave's safety state machine (FRESH → PREDICTING →
+  HOLD → RETRACT → latched FAULT, the 45 mm wall, force/joint/workspace limits,
+  ESTOP, explicit re-arm);
+* :class:`Runtime` — one station on one end of :mod:`telesurg.link`;
+* :class:`PhantomMaster` — the operator's Phantom through ``pyOpenHaptics``
+  (optional extra).
+"""
+
+from ._default_model import default_model_path, load_default_model
+from ._phantom import PhantomMaster
+from ._runtime import LinkedStation, Runtime, RuntimeConfig, ValueErrorInjector
 from ._scheduler import Scheduler, Tick
+from ._supervisor import Supervisor, SupervisorOutput, SupervisorParams, Transition
 
-__all__ = ["Scheduler", "Tick"]
+__all__ = [
+    "LinkedStation",
+    "PhantomMaster",
+    "Runtime",
+    "RuntimeConfig",
+    "Scheduler",
+    "Supervisor",
+    "SupervisorOutput",
+    "SupervisorParams",
+    "Tick",
+    "Transition",
+    "ValueErrorInjector",
+    "default_model_path",
+    "load_default_model",
+]
