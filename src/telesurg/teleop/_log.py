@@ -7,21 +7,21 @@ time ``t_ns``.  Every message is JSON; a channel's schema is a JSON Schema.
 Foxglove's well-known schemas are used where one exists, so the file opens in
 Foxglove with working 3D, plot and log panels:
 
-===================  ===========================  =========================
-kind (writer method)  topic (``p`` = process)       schema
-===================  ===========================  =========================
-``command``           ``/p/command``                ``telesurg.Command``
-``wrench``            ``/p/wrench``                 ``telesurg.Wrench``
-``prediction``        ``/p/prediction``             ``telesurg.Prediction``
-``rendered_force``    ``/p/rendered_force``         ``telesurg.RenderedForce``
-``safety``            ``/p/safety``                 ``telesurg.SafetyTransition``
-``link``              ``/p/link/metrics``           ``telesurg.LinkMetrics``
-``loop``              ``/p/loop/stats``             ``telesurg.LoopStats``
-``tip_pose``          ``/p/tip_pose``               ``foxglove.PoseInFrame``
-``joints``            ``/p/joint_states``           ``foxglove.JointStates``
-``frame_transforms``  ``/tf``                       ``foxglove.FrameTransforms``
-``log``               ``/p/log``                    ``foxglove.Log``
-===================  ===========================  =========================
+====================  =======================  =============================
+kind (writer method)  topic (``p`` = process)  schema
+====================  =======================  =============================
+``command``           ``/p/command``           ``telesurg.Command``
+``wrench``            ``/p/wrench``            ``telesurg.Wrench``
+``prediction``        ``/p/prediction``        ``telesurg.Prediction``
+``rendered_force``    ``/p/rendered_force``    ``telesurg.RenderedForce``
+``safety``            ``/p/safety``            ``telesurg.SafetyTransition``
+``link``              ``/p/link/metrics``      ``telesurg.LinkMetrics``
+``loop``              ``/p/loop/stats``        ``telesurg.LoopStats``
+``tip_pose``          ``/p/tip_pose``          ``foxglove.PoseInFrame``
+``joints``            ``/p/joint_states``      ``foxglove.JointStates``
+``frame_transforms``  ``/tf``                  ``foxglove.FrameTransforms``
+``log``               ``/p/log``               ``foxglove.Log``
+====================  =======================  =============================
 
 Every topic but ``/tf`` carries the process name, so the two logs of one
 session can be opened together in Foxglove (it merges files) without their
