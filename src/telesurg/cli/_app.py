@@ -348,3 +348,8 @@ def keygen(
 from telesurg.cli._link_cli import register_link_commands  # noqa: E402
 
 register_link_commands(app)
+
+# ------------------------------------------------------------------ logs
+from telesurg.cli._log_cli import register_log_commands  # noqa: E402
+
+register_log_commands(app)

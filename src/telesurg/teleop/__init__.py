@@ -9,16 +9,37 @@ The paper's system runs master and slave as two programs at 1 kHz over UDP
   ESTOP, explicit re-arm);
 * :class:`Runtime` — one station on one end of :mod:`telesurg.link`;
 * :class:`PhantomMaster` — the operator's Phantom through ``pyOpenHaptics``
-  (optional extra).
+  (optional extra);
+* :class:`SessionLog` — session logs in MCAP with Foxglove schemas, flushed so
+  a killed process loses at most 100 ms; :func:`summarize` and
+  :func:`export_demonstration_csv` turn a log into a report or training data.
 """
 
 from ._default_model import default_model_path, load_default_model
+from ._log import (
+    FrameTransform,
+    SessionLog,
+    SessionRecord,
+    TopicLog,
+    export_demonstration_csv,
+    read_session,
+    session_topics,
+    summarize,
+)
 from ._phantom import PhantomMaster
 from ._runtime import LinkedStation, Runtime, RuntimeConfig, ValueErrorInjector
 from ._scheduler import Scheduler, Tick
 from ._supervisor import Supervisor, SupervisorOutput, SupervisorParams, Transition
 
 __all__ = [
+    "FrameTransform",
+    "SessionLog",
+    "SessionRecord",
+    "TopicLog",
+    "export_demonstration_csv",
+    "read_session",
+    "session_topics",
+    "summarize",
     "LinkedStation",
     "PhantomMaster",
     "Runtime",
