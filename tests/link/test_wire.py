@@ -58,7 +58,7 @@ commands = st.builds(
 states = st.builds(
     lambda w, xy, d, e, s, status: State(*w, *xy, d, e, s, status),
     st.tuples(f32, f32, f32, f32, f32, f32), st.tuples(f32, f32), f32, f32, st.sampled_from(list(SafetyState)),
-    st.integers(0, 15),
+    st.integers(0, 31),
 )
 data_types = [MsgType.COMMAND, MsgType.STATE, MsgType.HEARTBEAT, MsgType.ESTOP, MsgType.BYE]
 
@@ -150,7 +150,7 @@ def test_malformed_command_fields_rejected(bad: Command) -> None:
 
 
 @pytest.mark.parametrize(("field", "value"), [(0, float("nan")), (6, 1e9), (9, float("inf")), (10, 6),
-                                               (11, 1 << 8)])
+                                               (11, 1 << 5)])
 def test_malformed_state_fields_rejected(field: int, value: float) -> None:
     v: list[float] = [0.0] * 10 + [1, 1]
     v[field] = value

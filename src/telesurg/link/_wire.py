@@ -166,9 +166,12 @@ class Status(IntFlag):
     AT_DEPTH_LIMIT = 2
     AT_FORCE_LIMIT = 4
     COMMAND_PREDICTED = 8
+    IN_CAVITY = 16
+    """The tool tip is through the wall, in the cavity (what the endoscope shows)."""
 
 
-KNOWN_STATUS = int(Status.SENSOR_OK | Status.AT_DEPTH_LIMIT | Status.AT_FORCE_LIMIT | Status.COMMAND_PREDICTED)
+KNOWN_STATUS = int(Status.SENSOR_OK | Status.AT_DEPTH_LIMIT | Status.AT_FORCE_LIMIT | Status.COMMAND_PREDICTED
+                   | Status.IN_CAVITY)
 
 
 class Drop(IntEnum):
