@@ -4,29 +4,20 @@ from __future__ import annotations
 
 import json
 import math
-import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
 
-from telesurg.cli import main
 from telesurg.data import Demonstration, DemoSet, write_csv
 from telesurg.model import ExpertModel
 from telesurg.sim import generate_demonstrations
 
+from .conftest import run
+
 METHODS = {"hold", "linear", "ekf", "ekf_ca", "ekf_gated", "ped"}
 
 
-def run(argv: list[str], capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch) -> tuple[int, str, str]:
-    monkeypatch.setattr(sys, "argv", ["telesurg", *argv])
-    code = 0
-    try:
-        main()
-    except SystemExit as exc:
-        code = int(exc.code or 0)
-    out, err = capsys.readouterr()
-    return code, out, err
 
 
 @pytest.fixture(scope="module")

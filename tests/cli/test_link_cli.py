@@ -19,9 +19,10 @@ from pathlib import Path
 import pytest
 
 import telesurg
-from telesurg.cli import main
 from telesurg.cli._link_cli import netem
 from telesurg.link._netem import DEFAULT_OUTAGE_AT_S, DEFAULT_QUEUE_BYTES
+
+from .conftest import run as _run
 
 READY = re.compile(r"listening on (\S+):(\d+),")
 
@@ -182,15 +183,6 @@ def test_flood_command_sends_to_localhost(cli_procs) -> None:
         rx.close()
 
 
-def _run(argv: list[str], capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch) -> tuple[int, str, str]:
-    monkeypatch.setattr(sys, "argv", ["telesurg", *argv])
-    code = 0
-    try:
-        main()
-    except SystemExit as exc:
-        code = int(exc.code or 0)
-    out, err = capsys.readouterr()
-    return code, out, err
 
 
 @pytest.mark.parametrize(
