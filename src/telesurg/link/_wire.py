@@ -247,7 +247,7 @@ class Header(NamedTuple):
     rx_qdelay_us: int = 0
 
 
-_new_header = tuple.__new__
+_new_header = tuple.__new__  # a NamedTuple from a tuple of the right length, without _make's checks
 
 
 class Command(NamedTuple):
@@ -445,7 +445,7 @@ def decode_body(mtype: int, plain: bytes) -> Command | State | Reasoned | None:
                 raise PacketRejected(Drop.MALFORMED, f"orientation must be a unit quaternion, norm {math.sqrt(norm2)!r}")
             if buttons & ~KNOWN_BUTTONS:
                 raise PacketRejected(Drop.MALFORMED, f"unknown button bits 0x{buttons & ~KNOWN_BUTTONS:x}")
-            return Command._make(values)
+            return _new_header(Command, values)
         if mtype == _T_STATE:
             values = _STATE.unpack(plain)
             floats = values[:10]
@@ -456,7 +456,7 @@ def decode_body(mtype: int, plain: bytes) -> Command | State | Reasoned | None:
                 raise PacketRejected(Drop.MALFORMED, f"unknown safety state {safety}")
             if status & ~KNOWN_STATUS:
                 raise PacketRejected(Drop.MALFORMED, f"unknown status bits 0x{status & ~KNOWN_STATUS:x}")
-            return State._make(values)
+            return _new_header(State, values)
         if mtype == _T_HEARTBEAT:
             if plain:
                 raise PacketRejected(Drop.LENGTH, f"HEARTBEAT has no body, found {len(plain)} bytes")
