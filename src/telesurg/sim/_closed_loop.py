@@ -656,7 +656,7 @@ class ClosedLoop:
         tip_kernel(upd(pm, pd, fid).homogeneous, port_r, port_t, tip)
         roll_prev = float(tip[3])
         # Tissue and feedback ring (slave state as received by the master).
-        tstep = wall._step
+        tstep = wall.step_unchecked
         tip_x, tip_y, tip_z, _ = tip.tolist()
         fb: list[tuple[float, ...]] = [(0.0, 0.0, 0.0, 0.0, 0.0, 0.0, tip_z, 0.0, 0.0, 0.0)] * n_fb
         inp = np.zeros(N_IN)

@@ -156,7 +156,7 @@ def _run(
     c = 1000.0 * h / op_params.mass_kg  # mm/s per N over one physics step
     denom = 1.0 + c * b_hand
     op_step = op._step
-    tissue_step = tissue._step
+    tissue_step = tissue.step_unchecked
     k_lat = tissue_params.lateral_stiffness_N_per_mm2
 
     z = op.start_z_mm

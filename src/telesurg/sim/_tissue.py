@@ -237,11 +237,17 @@ class LayeredTissue:
             raise ConfigError(f"dt_s must be finite and > 0, found {dt_s!r}")
         if not math.isfinite(axial_rate_rad_per_s):
             raise ConfigError(f"axial_rate_rad_per_s must be finite, found {axial_rate_rad_per_s!r}")
-        fx, fy, fz, tx, ty, tz = self._step(float(p[0]), float(p[1]), float(p[2]), float(axial_rate_rad_per_s), dt_s)
+        fx, fy, fz, tx, ty, tz = self.step_unchecked(float(p[0]), float(p[1]), float(p[2]),
+                                                     float(axial_rate_rad_per_s), dt_s)
         return np.array([fx, fy, fz]), np.array([tx, ty, tz])
 
-    def _step(self, x: float, y: float, z: float, omega: float, dt: float) -> tuple[float, ...]:
-        """Unchecked step on scalars; returns ``(fx, fy, fz, tx, ty, tz)`` (N, N m)."""
+    def step_unchecked(self, x: float, y: float, z: float, omega: float, dt: float) -> tuple[float, ...]:
+        """:meth:`step` on scalars without input checks (the 1 kHz path).
+
+        ``x, y, z``: tool-tip position, mm; ``omega``: axial rotation rate,
+        rad/s; ``dt``: step, s (> 0).  Returns ``(fx, fy, fz, tx, ty, tz)``
+        (N, N m).
+        """
         self._t += dt
         k1 = self._k1
         k2 = self._k2
