@@ -168,6 +168,10 @@ def run_one(controller: str, *, flood: bool, duration_s: float, capacity: int, q
                    "max": float(steady.max())},
         "to_slave": direction("to_slave"), "to_master": direction("to_master"),
         "cross": net.get("cross"),
+        # samples delivered per 1 kHz tick (the proxy's output count), and the fraction of ticks that
+        # saw a fresh one (lower: a stall of either end delivers two in one tick)
+        "delivered_per_tick": {name: net.get(name, {}).get("out", 0) / (duration_s * 1000)
+                               for name in ("to_slave", "to_master")},
         "delivered_fraction": {"commands_at_slave": res_s["fresh_fraction"],
                                "states_at_master": res_m["fresh_fraction"]},
         "sent_fraction": {"master": res_m["sent_fraction"], "slave": res_s["sent_fraction"]},
@@ -234,12 +238,12 @@ def main() -> None:
     figure(results, a.out / "congestion.png", a.duration_s)
     print(f"full-queue delay {1e3 * a.queue / a.capacity:.0f} ms; uncongested RTT p99 {base_p99:.2f} ms")
     print(f"{'run':18s} {'RTT p50':>8s} {'p99':>8s} {'x uncong':>8s} {'loss->S':>8s} {'qdrops':>7s} "
-          f"{'deliv S':>8s} {'deliv M':>8s} {'rate M':>7s}")
+          f"{'deliv S':>8s} {'fresh S':>8s} {'rate M':>7s}")
     for r in results:
         name = r["controller"] + ("" if r["flood"] else " (no flood)")
         print(f"{name:18s} {r['rtt_ms']['p50']:8.2f} {r['rtt_ms']['p99']:8.2f} {r['rtt_p99_vs_uncongested']:8.1f} "
               f"{r['to_slave']['lost_fraction']:8.3f} {r['to_slave']['queue_drops']!s:>7s} "
-              f"{r['delivered_fraction']['commands_at_slave']:8.3f} {r['delivered_fraction']['states_at_master']:8.3f} "
+              f"{r['delivered_per_tick']['to_slave']:8.3f} {r['delivered_fraction']['commands_at_slave']:8.3f} "
               f"{r['mean_rate_hz']['master']:7.0f}")
     print(f"wrote {a.out / 'congestion.json'} and {a.out / 'congestion.png'}")
 
