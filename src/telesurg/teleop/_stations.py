@@ -1,0 +1,484 @@
+"""The master and slave stations: one ``tick`` each, the same code in the simulated study and live.
+
+A station's tick takes what arrived from the other end this tick (the wire's
+:class:`~telesurg.link.State` at the master, :class:`~telesurg.link.Command`
+at the slave, or ``None`` when nothing arrived) and returns what to send.
+Nothing else crosses between them: in the study the in-process channel of
+:class:`~telesurg.teleop.ClosedLoop` joins the two with fixed delays, live the
+link joins them across processes with exactly these messages.
+
+Master tick (section 2.5, 2.6)::
+
+    STATE (or None) ──► force predictor (optional) ──► contact / breakthrough seen
+    ──► device.measured_cp (and _cv) ──► HapticRenderer (NA / HA / PEDA,
+    passivity guard) ──► device.servo_cf ──► device.measured_cp
+    ──► PHANToM joints, mapping ──► COMMAND
+
+Slave tick (section 2.5, eqs. 9-12)::
+
+    COMMAND (or None) ──► position predictor (optional) ──► IK targets: tool pose
+    and the null-space wrist target, both from the command ──► DLS IK
+    ──► device.servo_jp ──► measured_cp, measured_cf ──► STATE
+
+What each end derives from the message
+--------------------------------------
+* The slave's null-space target (the paper's wrist joint mapping: slave
+  ``theta5..7`` = master ``theta3..5``) comes from the command alone: the
+  command's pose mapped back to the stylus pose (the inverse of section
+  2.5's mapping), the PHANToM's closed-form joints of it for pitch and yaw,
+  and the command's ``roll_rad`` (the master's wrist roll joint) for roll.
+* The master's visual and haptic context comes from the received state:
+  skin contact is the first state whose axial force exceeds
+  ``contact_force_N`` (0 N: the tissue's own definition of contact), the
+  entry point is that state's tip ``(x_mm, y_mm)``, the tool is in the
+  tissue while ``depth_mm > 0`` after contact, and the breakthrough is the
+  first state with the ``Status.IN_CAVITY`` bit.  Events are dated
+  ``feedback_latency_s`` before the tick that receives them (when the slave
+  sensed them).
+* Breakthrough cannot be derived from the wrench: the fascia's pop (about
+  47 N falling to 9 N in one tick) and the peritoneum's (63 N to 6 N) look
+  alike at the master -- which is why the operator model waits for the video
+  -- so the slave reports what its endoscope (the simulated tissue) shows.
+
+Predictors (optional) follow :class:`telesurg.predict.Predictor`: every tick
+the station steps them with the received value (or ``None``) and renders
+what they return, which is the received value whenever they accept it.  The
+force predictor gets the master's own depth (its commanded tip ``z`` below
+the contact) as ``aux``; the position predictor the slave's
+``[z_contact_mm, fz_N]`` (its own sensed force).  Without a predictor a
+missing message holds the last one.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from telesurg.errors import ConfigError
+from telesurg.link import Button, Command, SafetyState, State, Status
+from telesurg.teleop._devices import MasterDevice, SeesTheSite, SlaveDevice, _dt, _mapping
+
+if TYPE_CHECKING:  # heavy imports (numba, pinocchio) are deferred to construction
+    from telesurg.haptics import HapticRenderer
+    from telesurg.kinematics import DampedLeastSquaresIK, MasterSlaveMapping
+
+__all__ = ["MasterStation", "SlaveStation"]
+
+_new = tuple.__new__
+_INF = math.inf
+_NAN = math.nan
+_ENABLE = int(Button.ENABLE)
+_CLUTCH = int(Button.CLUTCH)
+_SENSOR_OK = int(Status.SENSOR_OK)
+_PREDICTED = int(Status.COMMAND_PREDICTED)
+_IN_CAVITY = int(Status.IN_CAVITY)
+_FRESH, _PREDICTING, _FAULT = int(SafetyState.FRESH), int(SafetyState.PREDICTING), int(SafetyState.FAULT)
+
+
+def _non_negative(name: str, value: object) -> float:
+    if isinstance(value, bool) or not isinstance(value, int | float) or not (math.isfinite(value) and value >= 0.0):
+        raise ConfigError(f"{name} must be a finite number >= 0, found {value!r}")
+    return float(value)
+
+
+def _check_predictor(name: str, p: Any) -> Any:
+    if p is not None and not (callable(getattr(p, "reset", None)) and callable(getattr(p, "step", None))):
+        raise ConfigError(f"{name} must follow telesurg.predict.Predictor (reset, step), found {type(p).__name__}")
+    return p
+
+
+# ================================================================================ master
+class MasterStation:
+    """The master end: render the slave's state on the operator's hand, send the mapped pose.
+
+    Parameters
+    ----------
+    device : MasterDevice
+        The haptic device (:class:`~telesurg.teleop.SimulatedMaster`, a
+        replay, a :class:`~telesurg.teleop.PhantomMaster`).  Its velocity is
+        ``measured_cv`` if it has one, else the difference of its poses over
+        ``dt_s``.  If it also has ``observe``
+        (:class:`~telesurg.teleop.SeesTheSite`), it is shown the site each tick.
+    renderer : HapticRenderer
+        NA / HA / PEDA rendering with the passivity guard; reset by :meth:`reset`.
+    mapping : MasterSlaveMapping, optional
+        Section 2.5's mapping (default ``MasterSlaveMapping()``); the slave
+        must use the same.
+    force_predictor : Predictor, optional
+        Fills the slave's force ``[fx, fy, fz]`` when a ``STATE`` is missing
+        or rejected (e.g. :class:`telesurg.predict.PEDForcePredictor`).
+    feedback_latency_s : float, default 0
+        How long before its arrival a state was sensed (the in-process
+        channel's delay; live, the link's one-way delay estimate): contact and
+        breakthrough are dated that much earlier.
+    contact_force_N : float, default 0
+        Axial force above which a state shows skin contact.
+    dt_s : float, default 1e-3
+        Tick, s (for the velocity of a device without ``measured_cv``).
+
+    Attributes
+    ----------
+    reachable : bool
+        After a tick: the stylus was within the PHANToM's reach.
+    force_predicted : bool
+        After a tick: the rendered force is not the received one.
+    estop_received : bool
+        The peer has sent an ESTOP (latched until :meth:`reset`).
+    """
+
+    def __init__(self, device: MasterDevice, renderer: HapticRenderer, *, mapping: MasterSlaveMapping | None = None,
+                 force_predictor: Any = None, feedback_latency_s: float = 0.0, contact_force_N: float = 0.0,
+                 dt_s: float = 1e-3) -> None:
+        from telesurg.haptics import HapticRenderer
+        from telesurg.haptics._assistance import (
+            IN_ANGLE,
+            IN_DEPTH,
+            IN_DEVIATION,
+            IN_FORCE,
+            IN_IN_TISSUE,
+            IN_OMEGA,
+            IN_POSITION,
+            IN_TORQUE,
+            IN_VELOCITY,
+            N_IN,
+            N_OUT,
+        )
+        from telesurg.teleop import _chain
+
+        if not isinstance(device, MasterDevice):
+            raise ConfigError(f"device must be a MasterDevice (measured_cp, servo_cf), found {type(device).__name__}")
+        if not isinstance(renderer, HapticRenderer):
+            raise ConfigError(f"renderer must be a HapticRenderer, found {type(renderer).__name__}")
+        layout = (IN_FORCE, IN_TORQUE, IN_DEPTH, IN_DEVIATION, IN_IN_TISSUE, IN_VELOCITY, IN_OMEGA, IN_POSITION,
+                  IN_ANGLE, N_IN)
+        if layout != (0, 3, 6, 7, 9, 10, 13, 16, 19, 22):  # pragma: no cover - a changed haptics package
+            raise RuntimeError("the renderer's input layout changed: update teleop._chain.renderer_input")
+        self.device = device
+        self.renderer = renderer
+        self.mapping = _mapping(mapping)
+        self.force_predictor = _check_predictor("force_predictor", force_predictor)
+        self.feedback_latency_s = _non_negative("feedback_latency_s", feedback_latency_s)
+        self.contact_force_N = _non_negative("contact_force_N", contact_force_N)
+        self.dt_s = _dt(dt_s)
+        self._geo = _chain.geometry(self.mapping)
+        self._differentiate = not callable(getattr(type(device), "measured_cv", None))
+        self._no_twist = np.zeros(6)
+        self._sees = isinstance(device, SeesTheSite)
+        self._has_done = hasattr(type(device), "done")
+        self._inp = np.zeros(N_IN)
+        self._out = np.zeros(N_OUT)
+        self._force = np.zeros(3)
+        self._cmd = np.zeros(14)
+        self._fbuf = np.zeros(3)
+        self._aux = np.zeros(1)
+        self._command_kernel = _chain.command_from_stylus
+        self._input = _chain.renderer_input
+        self._to_device = _chain.device_from_port
+        for differentiate in (False, True):
+            self._input(0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, np.eye(4), np.zeros(6), differentiate,
+                        self.dt_s, self._geo, self._inp)
+        self._to_device(self._out, self._geo, self._force)
+        self._command_kernel(np.eye(4), self._geo, self._cmd)
+        self._clear()
+
+    def _clear(self) -> None:
+        self._last: State = _new(State, (0.0,) * 10 + (0, 0))
+        self._t_contact = _INF
+        self._t_through = _INF
+        self._ex = self._ey = _NAN
+        self._z_contact = _NAN
+        self._cmd_z = _NAN
+        self.reachable = True
+        self.force_predicted = False
+        self.estop_received = False
+
+    def reset(self, t0_s: float = 0.0) -> Command:
+        """Start a trial (or a session) at ``t0_s``: nothing seen yet; returns the command of the device's pose now."""
+        self._clear()
+        self.renderer.reset()
+        self._out[:] = 0.0
+        # The device's pose now (a device at rest: zero velocity), so that a differentiated velocity starts at 0.
+        self._input(0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, self.device.measured_cp(), self._no_twist,
+                    False, self.dt_s, self._geo, self._inp)
+        self._inp[:10] = 0.0
+        if self.force_predictor is not None:
+            self.force_predictor.reset(np.zeros(3), float(t0_s))
+        return self._command()
+
+    # ------------------------------------------------------------------ what was seen
+    @property
+    def contact_time_s(self) -> float | None:
+        """When the skin contact was sensed at the slave (None before)."""
+        return None if self._t_contact == _INF else self._t_contact
+
+    @property
+    def breakthrough_time_s(self) -> float | None:
+        """When the trocar went through (None before)."""
+        return None if self._t_through == _INF else self._t_through
+
+    @property
+    def entry_mm(self) -> tuple[float, float] | None:
+        """Skin entry point (port frame, mm) as the master saw it (None before contact)."""
+        return None if self._ex != self._ex else (self._ex, self._ey)
+
+    @property
+    def rendered(self) -> NDArray[np.float64]:
+        """The renderer's output of the last tick (``HapticRenderer.render_into`` layout: force, torque
+        on the hand in port axes, assistance parts, flags); a buffer, valid until the next tick."""
+        return self._out
+
+    @property
+    def done(self) -> bool:
+        """The device says the task is over (a simulated operator or a replay); False otherwise."""
+        return bool(self.device.done) if self._has_done else False  # type: ignore[attr-defined]
+
+    # ------------------------------------------------------------------ the tick
+    def tick(self, t_s: float, received: State | None, *, estop: bool = False) -> Command:
+        """One master tick: the state that arrived (or None) in, the command to send out (see the module notes).
+
+        Unchecked (the 1 kHz path): ``received`` is a decoded, validated ``State``.
+        """
+        if estop:
+            self.estop_received = True
+        if received is None:
+            st = self._last
+            fresh = False
+        else:
+            st = self._last = received
+            fresh = True
+        fx, fy, fz, tx, ty, tz, x, y, d, _, _, status = st
+        pred = self.force_predictor
+        if pred is not None:
+            aux = self._aux
+            aux[0] = self._cmd_z - self._z_contact  # the master's own depth (NaN before contact: unchanged)
+            if fresh:
+                fb = self._fbuf
+                fb[0] = fx
+                fb[1] = fy
+                fb[2] = fz
+                f = pred.step(t_s, fb, aux)
+            else:
+                f = pred.step(t_s, None, aux)
+            fx, fy, fz = f.tolist()
+            self.force_predicted = not pred.accepted
+        else:
+            self.force_predicted = not fresh
+        if fresh:
+            if self._t_contact == _INF and fz > self.contact_force_N:
+                self._t_contact = t_s - self.feedback_latency_s
+                self._ex = x
+                self._ey = y
+                self._z_contact = d
+            if self._t_through == _INF and status & _IN_CAVITY:
+                self._t_through = t_s - self.feedback_latency_s
+        ex = self._ex
+        ey = self._ey
+        dev = self.device
+        geo = self._geo
+        inp = self._inp
+        diff = self._differentiate
+        twist = self._no_twist if diff else dev.measured_cv()  # type: ignore[attr-defined]
+        if ex == ex:
+            self._input(fx, fy, fz, tx, ty, tz, d, x - ex, y - ey, 1.0 if d > 0.0 else 0.0, dev.measured_cp(), twist,
+                        diff, self.dt_s, geo, inp)
+        else:
+            self._input(fx, fy, fz, tx, ty, tz, d, 0.0, 0.0, 0.0, dev.measured_cp(), twist, diff, self.dt_s, geo, inp)
+        out = self._out
+        self.renderer.render_into(inp, out)
+        self._to_device(out, geo, self._force)
+        if self._sees:
+            dev.observe(t_s, x, y, ex, ey, self._t_contact, self._t_through)  # type: ignore[attr-defined]
+        dev.servo_cf(self._force)
+        return self._command()
+
+    def _command(self) -> Command:
+        c = self._cmd
+        self.reachable = self._command_kernel(self.device.measured_cp(), self._geo, c)
+        x, y, z, qw, qx, qy, qz, roll = c[:8].tolist()
+        self._cmd_z = z
+        return _new(Command, (x, y, z, qw, qx, qy, qz, roll, _ENABLE))
+
+
+# ================================================================================ slave
+class SlaveStation:
+    """The slave end: follow the received command with the DLS IK, send the sensed state.
+
+    Parameters
+    ----------
+    device : SlaveDevice
+        The arm and its sensor (:class:`~telesurg.teleop.SimulatedSlave`, the
+        real arm).  If it has ``in_cavity`` (a simulated tissue), the state
+        carries ``Status.IN_CAVITY`` once the tip is through.
+    ik : DampedLeastSquaresIK
+        The slave's IK (eqs. 9-12), warm-started from the last solution each
+        tick; its ``rest_q`` is the null-space target of the joints the wrist
+        mapping leaves free (build it with
+        :func:`telesurg.kinematics.mapping_secondary_weights`).
+    mapping : MasterSlaveMapping, optional
+        The master's mapping (default ``MasterSlaveMapping()``).
+    position_predictor : Predictor, optional
+        Fills the commanded tip position ``[x, y, z]`` when a ``COMMAND`` is
+        missing or rejected (e.g. :class:`telesurg.predict.PEDPositionPredictor`).
+    contact_force_N : float, default 0
+        Axial force above which the slave takes the tip to be on the skin (the
+        ``z_contact`` of the position predictor's ``aux``).
+    start_ik : DampedLeastSquaresIK, optional
+        Solver of :meth:`start_q` (more iterations); default ``ik``.
+
+    Attributes
+    ----------
+    ik_converged : bool
+        After a tick: the IK reached its tolerances.
+    command_predicted : bool
+        After a tick: the followed position is not the received one.
+    """
+
+    def __init__(self, device: SlaveDevice, ik: DampedLeastSquaresIK, *, mapping: MasterSlaveMapping | None = None,
+                 position_predictor: Any = None, contact_force_N: float = 0.0,
+                 start_ik: DampedLeastSquaresIK | None = None) -> None:
+        from telesurg.kinematics import DampedLeastSquaresIK
+        from telesurg.teleop import _chain
+
+        if not isinstance(device, SlaveDevice):
+            raise ConfigError(f"device must be a SlaveDevice (measured_js, measured_cp, measured_cf, servo_jp, "
+                              f"servo_cp), found {type(device).__name__}")
+        for name, solver in (("ik", ik), ("start_ik", ik if start_ik is None else start_ik)):
+            if not isinstance(solver, DampedLeastSquaresIK):
+                raise ConfigError(f"{name} must be a DampedLeastSquaresIK, found {type(solver).__name__}")
+        self.device = device
+        self.ik = ik
+        self.start_ik = ik if start_ik is None else start_ik
+        self.mapping = _mapping(mapping)
+        self.position_predictor = _check_predictor("position_predictor", position_predictor)
+        self.contact_force_N = _non_negative("contact_force_N", contact_force_N)
+        self._geo = _chain.geometry(self.mapping)
+        self._cavity = hasattr(type(device), "in_cavity")
+        self._target = _chain.slave_target
+        self._tip_kernel = _chain.tip_in_port
+        self._solve = ik.solve_unchecked
+        # One buffer for the target kernel's outputs; the IK takes views of it.
+        self._tbuf = np.zeros(_chain.N_TARGET)
+        self._tgt_p = self._tbuf[_chain.T_POSITION : _chain.T_POSITION + 3]
+        self._tgt_r = self._tbuf[_chain.T_ROTATION : _chain.T_ROTATION + 9].reshape(3, 3)
+        self._q_sec = self._tbuf[_chain.T_SECONDARY : _chain.T_SECONDARY + 8]
+        if ik.rest_q.shape != (8,):
+            raise ConfigError(f"ik must solve for the 8-DOF slave, found {ik.rest_q.shape[0]} joints")
+        self._q_sec[:] = ik.rest_q
+        self._tip = np.zeros(4)
+        self._pbuf = np.zeros(3)
+        self._aux = np.zeros(2)
+        self._q = np.array(ik.rest_q, dtype=np.float64)
+        self._targets(0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0)  # compile
+        self._tip_kernel(np.eye(4), self._geo, self._tip)
+        self._last: Command = _new(Command, (0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 0))
+        self._z_contact = _NAN
+        self._fz = 0.0
+        self._fault = False
+        self.ik_converged = True
+        self.command_predicted = False
+
+    def _targets(self, x: float, y: float, z: float, qw: float, qx: float, qy: float, qz: float, roll: float) -> bool:
+        return bool(self._target(x, y, z, qw, qx, qy, qz, roll, self._geo, self._tbuf))
+
+    def targets(self, command: Command) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
+        """The IK's targets for ``command``: tool position (3,) and rotation (3, 3) in the slave base, and
+        the null-space joint target (n,) (checked helper; copies)."""
+        c = np.array(command[:8], dtype=np.float64)
+        if c.shape != (8,) or not np.all(np.isfinite(c)):
+            raise ConfigError(f"command must carry 8 finite floats, found {command!r}")
+        self._targets(*c.tolist())
+        return self._tgt_p.copy(), self._tgt_r.copy(), self._q_sec.copy()
+
+    def start_q(self, command: Command, iterations: int = 20) -> NDArray[np.float64]:
+        """Joints that put the tool on ``command``, solved from the IK's rest pose (the arm's engage pose)."""
+        p, r, q_sec = self.targets(command)
+        q = np.array(self.ik.rest_q, dtype=np.float64)
+        for _ in range(iterations):
+            res = self.start_ik.solve_unchecked(p, r, q, q_sec)
+            q = res.q
+            if res.converged:
+                break
+        return q
+
+    def reset(self, command: Command, t0_s: float = 0.0) -> State:
+        """Start following from ``command`` (the arm already at the device's joints); returns the state now."""
+        self._last = command
+        self._q = np.array(self.device.measured_js(), dtype=np.float64)
+        self._z_contact = _NAN
+        self._fault = False
+        self.ik_converged = True
+        self.command_predicted = False
+        if self.position_predictor is not None:
+            self.position_predictor.reset(np.array(command[:3], dtype=np.float64), float(t0_s))
+        self._fz = float(self.device.measured_cf()[2])
+        return self._state(command[0], command[1], command[2], False)
+
+    @property
+    def done(self) -> bool:
+        """The slave never ends a trial by itself."""
+        return False
+
+    def tick(self, t_s: float, received: Command | None, *, estop: bool = False) -> State:
+        """One slave tick: the command that arrived (or None) in, the state to send out (see the module notes).
+
+        An ESTOP latches a fault (the arm holds still) until :meth:`reset`;
+        without ``Button.ENABLE`` or with ``Button.CLUTCH`` the arm holds.
+        Unchecked (the 1 kHz path): ``received`` is a decoded, validated ``Command``.
+        """
+        if estop:
+            self._fault = True
+        if received is None:
+            cmd = self._last
+            fresh = False
+        else:
+            cmd = self._last = received
+            fresh = True
+        x, y, z, qw, qx, qy, qz, roll, buttons = cmd
+        predicted = not fresh
+        pred = self.position_predictor
+        if pred is not None:
+            aux = self._aux
+            aux[0] = self._z_contact
+            aux[1] = self._fz
+            if fresh:
+                pb = self._pbuf
+                pb[0] = x
+                pb[1] = y
+                pb[2] = z
+                p = pred.step(t_s, pb, aux)
+            else:
+                p = pred.step(t_s, None, aux)
+            x, y, z = p.tolist()
+            predicted = not pred.accepted
+        self.command_predicted = predicted
+        if not self._fault and buttons & _ENABLE and not buttons & _CLUTCH:
+            self._target(x, y, z, qw, qx, qy, qz, roll, self._geo, self._tbuf)
+            res = self._solve(self._tgt_p, self._tgt_r, self._q, self._q_sec)
+            self._q = res.q
+            self.ik_converged = res.converged
+        self.device.servo_jp(self._q)
+        return self._state(x, y, z, predicted)
+
+    def _state(self, x: float, y: float, z: float, predicted: bool) -> State:
+        dev = self.device
+        tip = self._tip
+        self._tip_kernel(dev.measured_cp(), self._geo, tip)
+        px, py, pz, _ = tip.tolist()
+        fx, fy, fz, mx, my, mz = dev.measured_cf().tolist()
+        self._fz = fz
+        if self._z_contact != self._z_contact and fz > self.contact_force_N:
+            self._z_contact = pz
+        dx = x - px
+        dy = y - py
+        dz = z - pz
+        status = _SENSOR_OK
+        if predicted:
+            status |= _PREDICTED
+        if self._cavity and dev.in_cavity:  # type: ignore[attr-defined]
+            status |= _IN_CAVITY
+        safety = _FAULT if self._fault else (_PREDICTING if predicted else _FRESH)
+        return _new(State, (fx, fy, fz, mx, my, mz, px, py, pz, math.sqrt(dx * dx + dy * dy + dz * dz), safety,
+                            status))
