@@ -2,10 +2,11 @@
 
 Each figure is printed next to a named baseline measured in the same run:
 
-* one tick of the full chain -- operator, hand dynamics, master IK and the
-  mapping, the slave's DLS IK, forward kinematics, the layered tissue, the
-  PEDA rendering with its GMR query, the passivity guard -- (median over a
-  whole PEDA trial) against the slave IK call alone (tracking a moving
+* one tick of the full chain -- the master station (PEDA rendering with its
+  GMR query, the passivity guard, the simulated operator and hand, master IK
+  and the mapping) and the slave station (the command's IK targets, the DLS
+  IK, forward kinematics, the layered tissue, the sensed state), joined by
+  the in-process channel -- (median over a whole PEDA trial) against the slave IK call alone (tracking a moving
   target, one call per tick) and the GMR query alone; target <= 200 us;
 * the whole study (15 participants x 5 trials, default executor: one process
   per CPU) against the ideal parallel time, 75 x one trial measured serially
@@ -26,7 +27,9 @@ import numpy as np
 from telesurg.experiments import AssistanceConfig, ProcessExecutor, SerialExecutor, run_assistance
 from telesurg.kinematics import SLAVE_READY_Q
 from telesurg.model import ExpertModel
-from telesurg.sim import ClosedLoop, generate_demonstrations, sample_teleoperator
+from telesurg.sim import generate_demonstrations
+from telesurg.teleop._closed_loop import ClosedLoop
+from telesurg.teleop._operator import sample_teleoperator
 
 TARGET_STEP_US = 200.0
 TARGET_STUDY_S = 120.0

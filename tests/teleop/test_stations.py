@@ -34,12 +34,11 @@ from telesurg.sim import (
     NANO25_FORCE_RESOLUTION_N,
     NANO25_TORQUE_RESOLUTION_NM,
     LayeredTissue,
-    Teleoperator,
     generate_demonstrations,
-    sample_teleoperator,
     sample_tissue,
 )
 from telesurg.teleop._devices import ReplayMaster, SimulatedMaster, SimulatedSlave
+from telesurg.teleop._operator import Teleoperator, sample_teleoperator
 from telesurg.teleop._stations import MasterStation, SlaveStation
 
 DT = 1e-3

@@ -4,14 +4,15 @@ A layered, insufflated abdominal wall (:class:`LayeredTissue`), an operator's
 hand as an impedance with the twisting technique, drift, tremor, plunge and
 arrest (:class:`Operator`, :func:`sample_expert`, :func:`sample_novice`), and
 an ATI Nano25 sensor model, run in a 1 kHz closed loop
-(:func:`simulate_insertion`, :func:`generate_demonstrations`).
+(:func:`simulate_insertion`, :func:`generate_demonstrations`).  The
+tele-operated loop of the assistance study (the novice at the master, the
+two stations) is :mod:`telesurg.teleop`'s.
 
 Conventions: patient frame in mm, ``z`` the insertion axis positive into the
 patient, skin at rest at ``z = 0``; forces and torques are those the tool
 applies to the tissue (pushing in gives ``fz > 0``), torques about the tip.
 """
 
-from telesurg.sim._closed_loop import TRACE_COLUMNS, ClosedLoop, ClosedLoopConfig, TrialResult
 from telesurg.sim._generate import (
     DEFAULT_SEED,
     InsertionTruth,
@@ -20,7 +21,6 @@ from telesurg.sim._generate import (
     simulate_insertion,
     true_mean_profile,
 )
-from telesurg.sim._novice import Teleoperator, TeleoperatorCommand, TeleoperatorParams, sample_teleoperator
 from telesurg.sim._operator import HandCommand, Operator
 from telesurg.sim._patient import LAYER_NAMES, LayerParams, TissueParams, sample_tissue
 from telesurg.sim._sensor import (
@@ -38,9 +38,6 @@ __all__ = [
     "NANO25_FORCE_RESOLUTION_N",
     "NANO25_TORQUE_RESOLUTION_NM",
     "POSITION_NOISE_MM",
-    "TRACE_COLUMNS",
-    "ClosedLoop",
-    "ClosedLoopConfig",
     "HandCommand",
     "InsertionTruth",
     "LayerParams",
@@ -48,17 +45,12 @@ __all__ = [
     "Operator",
     "OperatorParams",
     "PunctureEvent",
-    "Teleoperator",
-    "TeleoperatorCommand",
-    "TeleoperatorParams",
     "TissueParams",
-    "TrialResult",
     "default_demonstrations",
     "generate_demonstrations",
     "sample_expert",
     "sample_novice",
     "sample_operator",
-    "sample_teleoperator",
     "sample_tissue",
     "sensor_readings",
     "simulate_insertion",

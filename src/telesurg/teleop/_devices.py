@@ -42,7 +42,7 @@ from telesurg.sim import NANO25_FORCE_RESOLUTION_N, NANO25_TORQUE_RESOLUTION_NM,
 if TYPE_CHECKING:  # heavy imports (numba, pinocchio) are deferred to construction
     from telesurg.data import Demonstration
     from telesurg.kinematics import MasterSlaveMapping, RobotModel
-    from telesurg.sim import Teleoperator
+    from telesurg.teleop._operator import Teleoperator
 
 __all__ = [
     "MasterDevice",
@@ -349,7 +349,7 @@ class SimulatedMaster:
         ``hand_mm`` (3,): the hand's displacement from the master reference,
         mm of master motion in port axes (e.g. ``ClosedLoop.hand_from_tip_mm``).
         """
-        from telesurg.sim import Teleoperator
+        from telesurg.teleop._operator import Teleoperator
 
         if not isinstance(operator, Teleoperator):
             raise ConfigError(f"operator must be a Teleoperator, found {type(operator).__name__}")

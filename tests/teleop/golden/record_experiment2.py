@@ -26,7 +26,9 @@ import numpy as np
 
 from telesurg.experiments import AssistanceConfig, ProcessExecutor, run_assistance
 from telesurg.model import ExpertModel
-from telesurg.sim import ClosedLoop, ClosedLoopConfig, generate_demonstrations, sample_teleoperator
+from telesurg.sim import generate_demonstrations
+from telesurg.teleop._closed_loop import ClosedLoop, ClosedLoopConfig
+from telesurg.teleop._operator import sample_teleoperator
 
 HERE = Path(__file__).resolve().parent
 TRAIN_SEED = 20130401  # tests/conftest.py

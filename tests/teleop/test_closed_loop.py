@@ -1,4 +1,5 @@
-"""The tele-operated insertion in the 1 kHz closed loop, and the novice tele-operator model."""
+"""The tele-operated insertion in the 1 kHz closed loop (the two stations joined in process), and the novice
+tele-operator model."""
 
 from __future__ import annotations
 
@@ -13,16 +14,8 @@ from telesurg.haptics import AssistanceParams, FeedbackMode
 from telesurg.haptics._assistance import FLAG_DEPTH_WALL
 from telesurg.kinematics import DEFAULT_MOTION_SCALE, master_q_from_stylus_pose, rotation_z
 from telesurg.model import ExpertModel
-from telesurg.sim import (
-    TRACE_COLUMNS,
-    ClosedLoop,
-    ClosedLoopConfig,
-    Teleoperator,
-    TeleoperatorParams,
-    TrialResult,
-    sample_teleoperator,
-)
-from telesurg.sim._closed_loop import _DEFAULT_MOTION_SCALE
+from telesurg.teleop._closed_loop import _DEFAULT_MOTION_SCALE, TRACE_COLUMNS, ClosedLoop, ClosedLoopConfig, TrialResult
+from telesurg.teleop._operator import Teleoperator, TeleoperatorParams, sample_teleoperator
 
 PARTICIPANT_SEED = 41
 TRIAL_SEED = 7
@@ -59,7 +52,7 @@ def test_master_chain_is_the_kinematics_chain(loop: ClosedLoop) -> None:
         roll = float(rng.uniform(-0.6, 0.6))
         q_m, position, rotation = loop.slave_target(hand, roll)
         p_master = loop.mapping.master_reference_m + loop.mapping.master2port.T @ (hand * 1e-3)
-        r_master = loop._r_home @ rotation_z(roll)
+        r_master = loop.master_device.home_rotation @ rotation_z(roll)
         np.testing.assert_allclose(q_m, master_q_from_stylus_pose(p_master, r_master), atol=1e-12)
         p_ref, r_ref = loop.mapping.tool_in_slave_base_from_master(p_master, r_master)
         np.testing.assert_allclose(position, p_ref, atol=1e-12)

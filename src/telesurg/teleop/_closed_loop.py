@@ -1,31 +1,41 @@
 """The tele-operated trocar insertion in a 1 kHz closed loop (the paper's study, section 3.2).
 
-One tick, in order::
+The two stations of :mod:`telesurg.teleop._stations`, joined in process by
+fixed delay lines (the channel), with simulated devices at both ends::
 
-    master:  slave wrench received (feedback delay) ──► haptic rendering (NA / HA / PEDA)
-             ──► force on the hand ──► operator (perception, decisions) ──► hand dynamics
-             ──► stylus pose ──► master joints (closed-form IK) ──► mapping (section 2.5)
-    slave:   mapped pose received (command delay) ──► DLS IK (eqs. 9-12) ──► joints
-             ──► forward kinematics ──► trocar tip ──► layered tissue (punctures, friction)
-             ──► sensed wrench ──► sent back
+    master station:  STATE received (feedback delay) ──► haptic rendering (NA / HA / PEDA)
+                     ──► SimulatedMaster: force on the hand ──► operator (perception, decisions)
+                     ──► hand dynamics ──► stylus pose ──► master joints (closed-form IK)
+                     ──► mapping (section 2.5) ──► COMMAND
+    slave station:   COMMAND received (command delay) ──► IK targets (pose, wrist mapping)
+                     ──► DLS IK (eqs. 9-12) ──► SimulatedSlave: joints ──► forward kinematics
+                     ──► trocar tip ──► layered tissue (punctures, friction) ──► sensed wrench
+                     ──► STATE
 
-* The hand (:class:`~telesurg.sim.Teleoperator`) is a mass on the operator's
+* The hand (:class:`~telesurg.teleop.Teleoperator` in a
+  :class:`~telesurg.teleop.SimulatedMaster`) is a mass on the operator's
   impedance; the force the master renders adds to its dynamics, integrated
   semi-implicitly (damping implicit) at the loop rate.
 * The master's joints come from the stylus pose by the PHANToM's closed-form
-  inverse kinematics (the same equations as
+  inverse kinematics (the equations of
   :func:`telesurg.kinematics.master_q_from_stylus_pose`, compiled); the
-  mapped slave pose is :class:`~telesurg.kinematics.MasterSlaveMapping`'s
-  (precomputed as one affine map), with the master's wrist angles as the
-  slave IK's null-space target (the paper's joint constraints).
+  command is :class:`~telesurg.kinematics.MasterSlaveMapping`'s tool-tip pose
+  in the port frame plus the master's wrist roll; the slave derives the IK's
+  null-space wrist target (the paper's joint constraints) from it.
 * The slave is a stiff position servo: its joints are the IK solution,
   warm-started from the last tick; the trocar tip is its forward kinematics.
   Its roll rate about the trocar axis drives the tissue's twisting friction.
 * The sensor reads the tissue's wrench (the tool's load on the tissue); the
   master renders it in the chosen mode (:class:`~telesurg.haptics.HapticRenderer`:
   scaling, PED assistance with one GMR query, saturation, passivity guard).
+  What the operator sees (the tip, skin contact, the breakthrough) is derived
+  by the master station from the received ``STATE``.
 * Delays: one tick each way by default (the paper's 1 kHz UDP link on a
-  100 Mb/s LAN).
+  100 Mb/s LAN).  The master runs first in a tick, so the freshest state it
+  can have is the previous tick's: a feedback delay of 0 acts as 1.  Both
+  delay lines start full of the first messages (the state and command of
+  the engaged, resting arms).  Messages pass as they are (float64 named
+  tuples); the live link's float32 wire is not modelled here.
 
 Everything the three conditions share is identical -- the participant, the
 trial's random draws (patient, tremor, drift, phases), the visual feedback;
@@ -49,23 +59,21 @@ from __future__ import annotations
 import math
 import time
 from dataclasses import dataclass, replace
-from functools import cache
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from numpy.typing import NDArray
 
 from telesurg.errors import ConfigError
-from telesurg.sim._novice import Teleoperator, TeleoperatorParams
-from telesurg.sim._patient import TissueParams, sample_tissue
-from telesurg.sim._tissue import LayeredTissue, PunctureEvent
+from telesurg.sim import LayeredTissue, PunctureEvent, TissueParams, sample_tissue
+from telesurg.teleop._operator import Teleoperator, TeleoperatorParams
 
 if TYPE_CHECKING:  # heavy imports (numba, pinocchio, scipy) are deferred to first use
     from telesurg.haptics import AssistanceParams, FeedbackMode, ForceScaling, HapticRenderer
     from telesurg.model import ExpertModel
 
 #: Default motion scale (``telesurg.kinematics.DEFAULT_MOTION_SCALE``, not imported
-#: here to keep ``import telesurg.sim`` light; a test checks they agree).
+#: here to keep ``import telesurg.teleop`` light; a test checks they agree).
 _DEFAULT_MOTION_SCALE = 0.5
 
 __all__ = ["ClosedLoop", "ClosedLoopConfig", "TrialResult", "TRACE_COLUMNS"]
@@ -275,117 +283,8 @@ class TrialResult:
         }
 
 
-# ---------------------------------------------------------------------------------- kernels
-# Plain functions compiled with numba on first use (see _kernels), so that importing
-# telesurg.sim does not import numba.
-def _master_chain_py(
-    h: np.ndarray,
-    roll: float,
-    m_ref: np.ndarray,
-    m2p: np.ndarray,
-    r_home: np.ndarray,
-    a: np.ndarray,
-    c: np.ndarray,
-    b: np.ndarray,
-    l1: float,
-    l2: float,
-    q_m: np.ndarray,
-    tgt_p: np.ndarray,
-    tgt_r: np.ndarray,
-    q_sec: np.ndarray,
-) -> bool:  # pragma: no cover - compiled
-    """Hand position -> stylus pose -> master joints -> mapped slave target.
-
-    ``h`` (3,): hand/stylus displacement, master mm in port axes; the gimbal
-    centre is ``m_ref + m2p^T h / 1000`` (m).  The stylus orientation is
-    ``r_home Rz(roll)``.  Writes the master joints ``q_m`` (6,) by the
-    closed form of :func:`telesurg.kinematics.master_q_from_stylus_pose`,
-    the slave target ``tgt_p = a p + c``, ``tgt_r = b R`` (slave base) and
-    the mapped wrist ``q_sec[5:8] = q_m[3:6]``.  False if out of reach.
-    """
-    p0 = m_ref[0] + 1e-3 * (m2p[0, 0] * h[0] + m2p[1, 0] * h[1] + m2p[2, 0] * h[2])
-    p1 = m_ref[1] + 1e-3 * (m2p[0, 1] * h[0] + m2p[1, 1] * h[1] + m2p[2, 1] * h[2])
-    p2 = m_ref[2] + 1e-3 * (m2p[0, 2] * h[0] + m2p[1, 2] * h[1] + m2p[2, 2] * h[2])
-    cr = math.cos(roll)
-    sr = math.sin(roll)
-    rot = np.empty((3, 3))
-    for i in range(3):
-        rot[i, 0] = r_home[i, 0] * cr + r_home[i, 1] * sr
-        rot[i, 1] = -r_home[i, 0] * sr + r_home[i, 1] * cr
-        rot[i, 2] = r_home[i, 2]
-    # Closed-form master IK (Cavusoglu et al. 2002; see _master.py).
-    x = p0
-    y = p1 - l2
-    z = p2 + l1
-    r = math.hypot(x, z)
-    ok = r > 1e-9
-    theta0 = math.atan2(-x, z)
-    cos_beta = (r * r + y * y - l1 * l1 - l2 * l2) / (2.0 * l1 * l2)
-    if cos_beta > 1.0 or cos_beta < -1.0:
-        ok = False
-        cos_beta = min(1.0, max(-1.0, cos_beta))
-    beta = -math.acos(cos_beta)
-    theta1 = math.atan2(y, r) - math.atan2(l2 * math.sin(beta), l1 + l2 * math.cos(beta))
-    theta2 = beta + 0.5 * math.pi
-    t3 = theta1 + theta2
-    c0 = math.cos(theta0)
-    s0 = math.sin(theta0)
-    c3 = math.cos(t3)
-    s3 = math.sin(t3)
-    # base = Ry(-theta0) Rx(-t3) Rx(pi); gimbal = base^T rot.
-    base = np.empty((3, 3))
-    base[0, 0] = c0
-    base[0, 1] = -(s0 * s3)
-    base[0, 2] = -(-s0 * c3)
-    base[1, 0] = 0.0
-    base[1, 1] = -c3
-    base[1, 2] = -s3
-    base[2, 0] = s0
-    base[2, 1] = c0 * s3
-    base[2, 2] = -(c0 * c3)
-    g02 = base[0, 0] * rot[0, 2] + base[1, 0] * rot[1, 2] + base[2, 0] * rot[2, 2]
-    g12 = base[0, 1] * rot[0, 2] + base[1, 1] * rot[1, 2] + base[2, 1] * rot[2, 2]
-    g22 = base[0, 2] * rot[0, 2] + base[1, 2] * rot[1, 2] + base[2, 2] * rot[2, 2]
-    g00 = base[0, 0] * rot[0, 0] + base[1, 0] * rot[1, 0] + base[2, 0] * rot[2, 0]
-    g01 = base[0, 0] * rot[0, 1] + base[1, 0] * rot[1, 1] + base[2, 0] * rot[2, 1]
-    q_m[0] = theta0
-    q_m[1] = theta1
-    q_m[2] = theta2
-    q_m[4] = math.asin(max(-1.0, min(1.0, g02)))
-    q_m[3] = math.atan2(-g12, g22)
-    q_m[5] = math.atan2(-g01, g00)
-    for i in range(3):
-        tgt_p[i] = a[i, 0] * p0 + a[i, 1] * p1 + a[i, 2] * p2 + c[i]
-        for j in range(3):
-            tgt_r[i, j] = b[i, 0] * rot[0, j] + b[i, 1] * rot[1, j] + b[i, 2] * rot[2, j]
-    q_sec[5] = q_m[3]
-    q_sec[6] = q_m[4]
-    q_sec[7] = q_m[5]
-    return ok
-
-
-def _tip_in_port_py(hom: np.ndarray, port_r: np.ndarray, port_t: np.ndarray, out: np.ndarray) -> None:
-    """Tool pose (4x4, slave base) -> ``out = (x, y, z, roll)`` in the port frame (mm, rad)."""
-    d0 = hom[0, 3] - port_t[0]
-    d1 = hom[1, 3] - port_t[1]
-    d2 = hom[2, 3] - port_t[2]
-    for i in range(3):
-        out[i] = 1e3 * (port_r[0, i] * d0 + port_r[1, i] * d1 + port_r[2, i] * d2)
-    r00 = port_r[0, 0] * hom[0, 0] + port_r[1, 0] * hom[1, 0] + port_r[2, 0] * hom[2, 0]
-    r10 = port_r[0, 1] * hom[0, 0] + port_r[1, 1] * hom[1, 0] + port_r[2, 1] * hom[2, 0]
-    out[3] = math.atan2(r10, r00)
-
-
-@cache
-def _kernels() -> tuple[Any, Any]:
-    """The compiled ``(_master_chain, _tip_in_port)`` (numba, cached on disk)."""
-    from numba import njit
-
-    return (njit(cache=True, nogil=True)(_master_chain_py), njit(cache=True, nogil=True)(_tip_in_port_py))
-
-
 class ClosedLoop:
-    """The tele-operated insertion: master, mapping, slave IK, tissue, haptic feedback, operator.
+    """The tele-operated insertion: the two stations, simulated devices, the in-process channel.
 
     Parameters
     ----------
@@ -393,6 +292,15 @@ class ClosedLoop:
         Fitted expert model: the PED assistance's region and the DV reference.
     config : ClosedLoopConfig, optional
         Defaults to ``ClosedLoopConfig()``.
+
+    Attributes
+    ----------
+    master_device : SimulatedMaster
+    slave_device : SimulatedSlave
+    stations : dict
+        One :class:`~telesurg.teleop.MasterStation` per :class:`~telesurg.haptics.FeedbackMode`
+        (each with its renderer), all on ``master_device``.
+    slave_station : SlaveStation
 
     Notes
     -----
@@ -402,20 +310,18 @@ class ClosedLoop:
 
     Examples
     --------
-    >>> import numpy as np                                          # doctest: +SKIP
-    >>> from telesurg.sim import ClosedLoop, sample_teleoperator   # doctest: +SKIP
-    >>> loop = ClosedLoop(model)                                     # doctest: +SKIP
-    >>> who = sample_teleoperator(np.random.default_rng(1))          # doctest: +SKIP
-    >>> res = loop.run_trial(who, "PEDA", np.random.default_rng(2))  # doctest: +SKIP
-    >>> res.completed                                                # doctest: +SKIP
+    >>> import numpy as np                                               # doctest: +SKIP
+    >>> from telesurg.teleop import ClosedLoop, sample_teleoperator     # doctest: +SKIP
+    >>> loop = ClosedLoop(model)                                          # doctest: +SKIP
+    >>> who = sample_teleoperator(np.random.default_rng(1))               # doctest: +SKIP
+    >>> res = loop.run_trial(who, "PEDA", np.random.default_rng(2))       # doctest: +SKIP
+    >>> res.completed                                                     # doctest: +SKIP
     True
     """
 
     def __init__(self, model: ExpertModel, config: ClosedLoopConfig | None = None) -> None:
         from telesurg.haptics import FeedbackMode, HapticRenderer, PEDAssistance
         from telesurg.kinematics import (
-            PHANTOM_L1_M,
-            PHANTOM_L2_M,
             SLAVE_READY_Q,
             DampedLeastSquaresIK,
             MasterSlaveMapping,
@@ -424,6 +330,8 @@ class ClosedLoop:
             mapping_secondary_weights,
         )
         from telesurg.model import ExpertModel
+        from telesurg.teleop._devices import SimulatedMaster, SimulatedSlave
+        from telesurg.teleop._stations import MasterStation, SlaveStation
 
         if not isinstance(model, ExpertModel):
             raise ConfigError(f"model must be a fitted ExpertModel, found {type(model).__name__}")
@@ -450,41 +358,18 @@ class ClosedLoop:
             )
             for mode in FeedbackMode
         }
-        m = self.mapping
-        port = m.port_in_slave_base
-        self._port_r = np.ascontiguousarray(port[:3, :3])
-        self._port_t = np.ascontiguousarray(port[:3, 3])
-        m2p = np.ascontiguousarray(m.master2port)
-        self._m2p = m2p
-        self._m_ref = np.ascontiguousarray(m.master_reference_m, dtype=np.float64)
-        self._a = np.ascontiguousarray(m.motion_scale * (self._port_r @ m2p))
-        self._c = np.ascontiguousarray(
-            self._port_r @ (m.reference_tip_in_port_m - m.motion_scale * (m2p @ self._m_ref)) + self._port_t
-        )
-        self._b = np.ascontiguousarray(self._port_r @ m2p)
-        _, r_home = self.master.fk(np.zeros(6))
-        self._r_home = np.ascontiguousarray(r_home)
-        self._ref_tip_mm = 1e3 * np.asarray(m.reference_tip_in_port_m, dtype=np.float64)
-        pm = self.slave.pinocchio_model
-        self._pin_model = pm
-        self._pin_data = pm.createData()
-        self._tool_id = pm.getFrameId(self.slave.tool_frame)
-        self._l1 = PHANTOM_L1_M
-        self._l2 = PHANTOM_L2_M
-        self._ready_q = np.array(SLAVE_READY_Q)
-        self._master_chain, self._tip_in_port = _kernels()
-        # Compile the kernels now.
-        self._warm()
-
-    def _warm(self) -> None:
-        q_m = np.zeros(6)
-        tp = np.zeros(3)
-        tr = np.zeros((3, 3))
-        qs = self._ready_q.copy()
-        self._master_chain(np.zeros(3), 0.0, self._m_ref, self._m2p, self._r_home, self._a, self._c, self._b,
-                      self._l1, self._l2, q_m, tp, tr, qs)
-        out = np.zeros(4)
-        self._tip_in_port(np.eye(4), self._port_r, self._port_t, out)
+        self.master_device = SimulatedMaster(mapping=self.mapping, dt_s=cfg.dt_s)
+        self.slave_device = SimulatedSlave(robot=self.slave, mapping=self.mapping, dt_s=cfg.dt_s)
+        # The master runs first in a tick: the freshest state it can have is the last tick's.
+        self._feedback_steps = max(1, cfg.feedback_delay_steps)
+        latency = self._feedback_steps * cfg.dt_s
+        self.stations = {
+            mode: MasterStation(self.master_device, self.renderers[mode], mapping=self.mapping,
+                                feedback_latency_s=latency, dt_s=cfg.dt_s)
+            for mode in FeedbackMode
+        }
+        self.slave_station = SlaveStation(self.slave_device, self.ik, mapping=self.mapping, start_ik=self._ik_start)
+        self._ref_tip_mm = 1e3 * np.asarray(self.mapping.reference_tip_in_port_m, dtype=np.float64)
 
     # ------------------------------------------------------------------ helpers
     def hand_from_tip_mm(self, tip_in_port_mm: NDArray[np.float64]) -> NDArray[np.float64]:
@@ -492,7 +377,10 @@ class ClosedLoop:
         return (np.asarray(tip_in_port_mm, dtype=np.float64) - self._ref_tip_mm) / self.config.motion_scale
 
     def slave_target(self, hand_mm: NDArray[np.float64], roll_rad: float = 0.0) -> tuple[NDArray, NDArray, NDArray]:
-        """Master joints and the mapped slave target for a hand position (checked helper, for tests).
+        """Master joints and the slave's IK target for a hand position and stylus roll (checked helper, for tests).
+
+        The stations' chain: the stylus pose of the hand, the master station's
+        command, the slave station's targets.
 
         Returns
         -------
@@ -501,18 +389,23 @@ class ClosedLoop:
             Slave tool target, slave base frame.
         rotation : ndarray, shape (3, 3)
         """
+        from telesurg.link import Button, Command
+        from telesurg.teleop import _chain
+
         h = np.array(hand_mm, dtype=np.float64)
-        if h.shape != (3,) or not np.all(np.isfinite(h)):
-            raise ConfigError(f"hand_mm must be 3 finite numbers, found {hand_mm!r}")
-        q_m = np.zeros(6)
-        tp = np.zeros(3)
-        tr = np.zeros((3, 3))
-        qs = self._ready_q.copy()
-        ok = self._master_chain(h, float(roll_rad), self._m_ref, self._m2p, self._r_home, self._a, self._c, self._b,
-                           self._l1, self._l2, q_m, tp, tr, qs)
-        if not ok:
+        if h.shape != (3,) or not np.all(np.isfinite(h)) or not math.isfinite(float(roll_rad)):
+            raise ConfigError(f"hand_mm must be 3 finite numbers and roll_rad finite, found {hand_mm!r}, {roll_rad!r}")
+        geo = _chain.geometry(self.mapping)
+        pose = np.eye(4)
+        _chain.stylus_state(h[0], h[1], h[2], 0.0, 0.0, 0.0, float(roll_rad), 0.0, geo, pose, np.zeros(6))
+        out = np.zeros(14)
+        if not _chain.command_from_stylus(pose, geo, out):
             raise ConfigError(f"hand position {h.tolist()} mm is out of the master's reach")
-        return q_m, tp, tr
+        x, y, z, qw, qx, qy, qz, roll = out[:8].tolist()
+        command = Command(x, y, z, qw, qx, qy, qz, roll, int(Button.ENABLE))
+        position, rotation, _ = self.slave_station.targets(command)
+        q_m = out[8:14].copy()
+        return q_m, position, rotation
 
     # ------------------------------------------------------------------ a trial
     def run_trial(
@@ -570,35 +463,18 @@ class ClosedLoop:
         h0 = self.hand_from_tip_mm(start_tip)
         op.reset(rng, cfg.dt_s, n_max, (float(h0[0]), float(h0[1]), float(h0[2])))
         wall = LayeredTissue(tissue)
-        renderer = self.renderers[mode]
-        renderer.reset()
-        return self._loop(op, wall, renderer, mode, h0, n_max, step_times_ns)
-
-    def _initial_q(self, h0: NDArray[np.float64]) -> NDArray[np.float64]:
-        q_m, tp, tr = self.slave_target(h0)
-        qs = self._ready_q.copy()
-        qs[5:8] = q_m[3:6]
-        q = self._ready_q.copy()
-        for _ in range(20):
-            res = self._ik_start.solve_unchecked(tp, tr, q, qs)
-            q = res.q
-            if res.converged:
-                break
-        return q
+        return self._loop(op, wall, mode, h0, n_max, step_times_ns)
 
     def _loop(
         self,
         op: Teleoperator,
         wall: LayeredTissue,
-        renderer: HapticRenderer,
         mode: FeedbackMode,
         h0: NDArray[np.float64],
         n_max: int,
         step_times_ns: list[int] | None,
     ) -> TrialResult:
-        """The 1 kHz loop; locals only in the hot path."""
-        import pinocchio as pin
-
+        """Engage both ends, then tick master, channel, slave at 1 kHz; locals only in the hot path."""
         from telesurg.haptics._assistance import (
             FLAG_DEPTH_WALL,
             FLAG_DEVIATION_BAND,
@@ -607,66 +483,31 @@ class ClosedLoop:
             FLAG_PASSIVITY_FORCE,
             FLAG_PASSIVITY_TORQUE,
             FLAG_TORQUE_BAND,
-            IN_ANGLE,
-            IN_OMEGA,
-            IN_POSITION,
-            IN_VELOCITY,
-            N_IN,
-            N_OUT,
             OUT_FLAGS,
             OUT_FORCE,
         )
 
-        if (IN_VELOCITY, IN_OMEGA, IN_POSITION, IN_ANGLE, N_IN) != (10, 13, 16, 19, 22):  # pragma: no cover
-            raise RuntimeError("the renderer's input layout changed: update the tuple packed in ClosedLoop._loop")
         cfg = self.config
         dt = cfg.dt_s
+        master = self.stations[mode]
+        slave = self.slave_station
+        hand = self.master_device
+        arm = self.slave_device
+        renderer = master.renderer
+        # Engage: the hand at rest at its start, the arm on the command it maps to.
+        hand.reset(op, h0)
+        cmd0 = master.reset(0.0)
+        arm.reset(wall, slave.start_q(cmd0))
+        state0 = slave.reset(cmd0, 0.0)
+        # The channel: fixed delay lines, full of the engaged ends' messages.
         d_c = cfg.command_delay_steps
-        d_f = cfg.feedback_delay_steps
+        d_f = self._feedback_steps
         n_cmd = d_c + 1
-        n_fb = d_f + 1
-        # Hand and its impedance.
-        k_lat, k_ax = op.hand_stiffness_N_per_mm
-        b_lat, b_ax = op.hand_damping_N_s_per_mm
-        cgain = 1000.0 * dt / op.mass_kg
-        den_lat = 1.0 + cgain * b_lat
-        den_ax = 1.0 + cgain * b_ax
-        hx, hy, hz = float(h0[0]), float(h0[1]), float(h0[2])
-        vx = vy = vz = 0.0
-        # Kinematics buffers.
-        h = np.array([hx, hy, hz])
-        q_m = np.zeros(6)
-        cmd_p = [np.zeros(3) for _ in range(n_cmd)]
-        cmd_r = [np.zeros((3, 3)) for _ in range(n_cmd)]
-        cmd_q = [self._ready_q.copy() for _ in range(n_cmd)]
-        mchain = self._master_chain
-        m_ref, m2p, r_home, a_map, c_map, b_map = self._m_ref, self._m2p, self._r_home, self._a, self._c, self._b
-        l1, l2 = self._l1, self._l2
-        for i in range(n_cmd):
-            mchain(h, 0.0, m_ref, m2p, r_home, a_map, c_map, b_map, l1, l2, q_m, cmd_p[i], cmd_r[i], cmd_q[i])
-        q = self._initial_q(h0)
-        solve = self.ik.solve_unchecked
-        pm, pd, fid = self._pin_model, self._pin_data, self._tool_id
-        fk = pin.forwardKinematics
-        upd = pin.updateFramePlacement
-        tip = np.zeros(4)
-        tip_kernel = self._tip_in_port
-        port_r, port_t = self._port_r, self._port_t
-        fk(pm, pd, q)
-        tip_kernel(upd(pm, pd, fid).homogeneous, port_r, port_t, tip)
-        roll_prev = float(tip[3])
-        # Tissue and feedback ring (slave state as received by the master).
-        tstep = wall.step_unchecked
-        tip_x, tip_y, tip_z, _ = tip.tolist()
-        fb: list[tuple[float, ...]] = [(0.0, 0.0, 0.0, 0.0, 0.0, 0.0, tip_z, 0.0, 0.0, 0.0)] * n_fb
-        inp = np.zeros(N_IN)
-        out = np.zeros(N_OUT)
-        render = renderer.render_into
-        po = renderer._po
-        op_step = op.step_unchecked
-        t_contact = math.inf
-        t_through = math.inf
-        entry_x = entry_y = math.nan
+        commands: list[Any] = [cmd0] * n_cmd
+        states: list[Any] = [state0] * d_f
+        master_tick = master.tick
+        slave_tick = slave.tick
+        out = master.rendered
         rec: list[tuple[float, ...]] = []
         append = rec.append
         clock = time.perf_counter_ns
@@ -674,16 +515,14 @@ class ClosedLoop:
         n_assist = n_sat = n_pc = n_reach = n_ik = 0
         assist_mask = FLAG_DEPTH_WALL | FLAG_DEVIATION_BAND | FLAG_FORCE_BAND | FLAG_TORQUE_BAND
         pc_mask = FLAG_PASSIVITY_FORCE | FLAG_PASSIVITY_TORQUE
-        fx = fy = fz = tx = ty = tz = 0.0
-        roll = roll_rate = 0.0
-        k = 0
+        t_through = math.inf
         for k in range(n_max):
             t0 = clock() if timing else 0
             t = k * dt
-            # ---------------- master: render the received slave state
-            inp[:] = (*(fb[(k - d_f) % n_fb] if k >= d_f else fb[0]), vx, vy, vz, 0.0, 0.0, roll_rate,
-                      hx, hy, hz, 0.0, 0.0, roll)
-            render(inp, out)
+            commands[k % n_cmd] = master_tick(t, states[k % d_f])
+            state = slave_tick(t, commands[(k - d_c) % n_cmd])
+            states[k % d_f] = state
+            # ---------------- what the study records (not part of either station)
             f_hx, f_hy, f_hz = out[OUT_FORCE : OUT_FORCE + 3].tolist()
             flags = int(out[OUT_FLAGS])
             if flags:
@@ -693,49 +532,16 @@ class ClosedLoop:
                     n_sat += 1
                 if flags & pc_mask:
                     n_pc += 1
-            # ---------------- operator and hand
-            xr, yr, zr, vzr, roll, roll_rate = op_step(
-                t, f_hx, f_hy, f_hz, tip_x, tip_y, entry_x, entry_y, t_contact, t_through, hz
-            )
-            vx = (vx + cgain * (k_lat * (xr - hx) + f_hx)) / den_lat
-            vy = (vy + cgain * (k_lat * (yr - hy) + f_hy)) / den_lat
-            vz = (vz + cgain * (k_ax * (zr - hz) + b_ax * vzr + f_hz)) / den_ax
-            hx += dt * vx
-            hy += dt * vy
-            hz += dt * vz
-            h[:] = (hx, hy, hz)
-            ic = k % n_cmd
-            if not mchain(h, roll, m_ref, m2p, r_home, a_map, c_map, b_map, l1, l2, q_m, cmd_p[ic], cmd_r[ic],
-                          cmd_q[ic]):
+            if not master.reachable:
                 n_reach += 1
-            # ---------------- slave: the command sent d_c ticks ago
-            jc = (k - d_c) % n_cmd
-            ik_res = solve(cmd_p[jc], cmd_r[jc], q, cmd_q[jc])
-            q = ik_res.q
-            if not ik_res.converged:
+            if not slave.ik_converged:
                 n_ik += 1
-            fk(pm, pd, q)
-            tip_kernel(upd(pm, pd, fid).homogeneous, port_r, port_t, tip)
-            tip_x, tip_y, tip_z, tip_roll = tip.tolist()
-            droll = tip_roll - roll_prev
-            if droll > math.pi:
-                droll -= 2.0 * math.pi
-            elif droll < -math.pi:
-                droll += 2.0 * math.pi
-            roll_prev = tip_roll
-            fx, fy, fz, tx, ty, tz = tstep(tip_x, tip_y, tip_z, droll / dt, dt)
-            if t_contact == math.inf and wall.contact_time_s is not None:
-                t_contact = t
-                entry_x, entry_y = wall.entry_point_mm  # type: ignore[misc]
             if t_through == math.inf and wall.penetrated:
                 t_through = t
-            if entry_x == entry_x:
-                fb[k % n_fb] = (fx, fy, fz, tx, ty, tz, tip_z, tip_x - entry_x, tip_y - entry_y,
-                                1.0 if tip_z > 0.0 else 0.0)
-            else:
-                fb[k % n_fb] = (fx, fy, fz, tx, ty, tz, tip_z, 0.0, 0.0, 0.0)
+            hx, hy, hz = hand.hand_mm
+            fx, fy, fz, tx, ty, tz, tip_x, tip_y, tip_z = state[:9]
             append((t + dt, tip_x, tip_y, tip_z, fx, fy, fz, tx, ty, tz, f_hx, f_hy, f_hz, hx, hy, hz,
-                    float(flags), po[0]))
+                    float(flags), renderer.energy_J))
             if timing:
                 step_times_ns.append(clock() - t0)  # type: ignore[union-attr]
             if op.done:

@@ -58,8 +58,7 @@ from typing import Any, NamedTuple
 import numpy as np
 
 from telesurg.errors import ConfigError
-from telesurg.sim._patient import _check_number
-from telesurg.sim._technique import OperatorParams, sample_novice
+from telesurg.sim import OperatorParams, sample_novice
 
 __all__ = ["TeleoperatorCommand", "TeleoperatorParams", "Teleoperator", "sample_teleoperator"]
 
@@ -68,6 +67,16 @@ _TWIST_RAMP_S = 0.3  # twisting fades in after contact and out after the arrest,
 _FINAL_HOLD_S = 0.3  # hold after the retraction, s
 _TREMOR_Q = 3.0  # quality factor of the tremor resonance
 _CONFIRM_S = 1.0  # after a loss of resistance, how long past the expected visual cue the operator waits, s
+
+
+def _check_number(name: str, value: object, lo: float, strict: bool) -> None:
+    """``value`` a finite real number ``>= lo`` (``> lo`` if ``strict``), or ConfigError."""
+    if isinstance(value, bool) or not isinstance(value, int | float | np.floating | np.integer):
+        raise ConfigError(f"{name} must be a real number, found {value!r}")
+    v = float(value)
+    if not math.isfinite(v) or v < lo or (strict and v == lo):
+        op = ">" if strict else ">="
+        raise ConfigError(f"{name} must be finite and {op} {lo:g}, found {value!r}")
 
 
 @dataclass(frozen=True)
