@@ -13,9 +13,10 @@ handed the slave its IK target in metres in the slave base.  The master's
 base, and the rotation through a quaternion, round differently: the slave's
 IK target differs by an ulp or so (1e-16 relative) per tick, and the slave
 derives its null-space wrist target from the message by the inverse mapping
-(again ulp-level).  Measured over the cases here: at most 4e-12 mm in PD and
-DV and 2e-9 N in PF (the force is the most sensitive: the puncture loads are
-stiff in depth).  ``TOL`` is six orders of magnitude above that and four below
+(again ulp-level).  Measured over the single trials and both studies: at
+most 6e-12 mm in PD and DV and 3e-9 N in PF per trial, 6e-13 mm and 2e-10 N
+on the standard study's group means (the force is the most sensitive: the
+puncture loads are stiff in depth).  ``TOL`` is six orders of magnitude above that and four below
 the reported precision (0.01 mm, 0.01 N); what it guards against is a discrete
 event moving by a tick (a puncture, a pop felt, an arrest), which changes the
 metrics by 1e-3 or more (a 1-10 mm/s insertion for 1 ms) -- so the events
