@@ -28,7 +28,7 @@ from telesurg.experiments import AssistanceConfig, ProcessExecutor, SerialExecut
 from telesurg.kinematics import SLAVE_READY_Q
 from telesurg.model import ExpertModel
 from telesurg.sim import generate_demonstrations
-from telesurg.teleop._closed_loop import ClosedLoop
+from telesurg.teleop import ClosedLoop
 from telesurg.teleop._operator import sample_teleoperator
 
 TARGET_STEP_US = 200.0

@@ -269,7 +269,7 @@ class AssistanceConfig:
 
     def __post_init__(self) -> None:
         from telesurg.model import ExpertModel
-        from telesurg.teleop._closed_loop import ClosedLoopConfig
+        from telesurg.teleop import ClosedLoopConfig
 
         for name, lo in (("participants", 3), ("trials", 1), ("n_expert_demos", 2), ("seed", 0)):
             v = getattr(self, name)
@@ -353,7 +353,7 @@ def plan_study(config: AssistanceConfig, rng: np.random.Generator | None = None)
     -------
     StudyPlan
     """
-    from telesurg.teleop._operator import sample_teleoperator
+    from telesurg.teleop import sample_teleoperator
 
     if not isinstance(config, AssistanceConfig):
         raise ConfigError(f"config must be an AssistanceConfig, found {type(config).__name__}")
@@ -391,7 +391,7 @@ _LOOPS: dict[tuple[str, Any], Any] = {}
 
 def _loop_for(model: dict[str, Any], loop_config: Any) -> Any:
     from telesurg.model import model_from_dict
-    from telesurg.teleop._closed_loop import ClosedLoop
+    from telesurg.teleop import ClosedLoop
 
     key = (str(model["sha256"]), loop_config)
     loop = _LOOPS.get(key)

@@ -1,7 +1,15 @@
 """Tele-operation runtime: stations, devices, safety supervisor, 1 kHz scheduler and the live loop.
 
 The paper's system runs master and slave as two programs at 1 kHz over UDP
-(Fig. 6); this package holds what runs there:
+(Fig. 6); this package holds what runs there, and the simulated study runs
+the same stations in one process:
+
+* :class:`MasterStation` and :class:`SlaveStation` — one ``tick`` each, the
+  wire's ``STATE``/``COMMAND`` in and out; :class:`ClosedLoop` joins them
+  in-process with fixed delays (Experiment 2); devices behind CRTK-style
+  interfaces (:class:`SimulatedSlave`, :class:`SimulatedMaster`,
+  :class:`ReplayMaster`, :class:`PhantomMaster`); the simulated operator
+  (:class:`Teleoperator`);
 
 * :class:`Scheduler` — sleep-then-spin ticks on an absolute monotonic grid;
 * :class:`Supervisor` — the slave's safety state machine (FRESH → PREDICTING →
@@ -15,7 +23,9 @@ The paper's system runs master and slave as two programs at 1 kHz over UDP
   :func:`export_demonstration_csv` turn a log into a report or training data.
 """
 
+from ._closed_loop import TRACE_COLUMNS, ClosedLoop, ClosedLoopConfig, TrialResult
 from ._default_model import default_model_path, load_default_model
+from ._devices import MasterDevice, ReplayMaster, SeesTheSite, SimulatedMaster, SimulatedSlave, SlaveDevice
 from ._log import (
     FrameTransform,
     SessionLog,
@@ -26,12 +36,30 @@ from ._log import (
     session_topics,
     summarize,
 )
+from ._operator import Teleoperator, TeleoperatorCommand, TeleoperatorParams, sample_teleoperator
 from ._phantom import PhantomMaster
 from ._runtime import LinkedStation, Runtime, RuntimeConfig, ValueErrorInjector
 from ._scheduler import Scheduler, Tick
+from ._stations import MasterStation, SlaveStation
 from ._supervisor import Supervisor, SupervisorOutput, SupervisorParams, Transition
 
 __all__ = [
+    "TRACE_COLUMNS",
+    "ClosedLoop",
+    "ClosedLoopConfig",
+    "MasterDevice",
+    "MasterStation",
+    "ReplayMaster",
+    "SeesTheSite",
+    "SimulatedMaster",
+    "SimulatedSlave",
+    "SlaveDevice",
+    "SlaveStation",
+    "Teleoperator",
+    "TeleoperatorCommand",
+    "TeleoperatorParams",
+    "TrialResult",
+    "sample_teleoperator",
     "FrameTransform",
     "SessionLog",
     "SessionRecord",
