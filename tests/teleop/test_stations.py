@@ -386,3 +386,46 @@ def test_simulated_devices_need_a_reset() -> None:
     with pytest.raises(ConfigError):
         ReplayMaster("demo")  # type: ignore[arg-type]
     assert FeedbackMode("NA") is FeedbackMode.NA
+
+
+def test_slave_with_the_supervisor_walks_the_safety_ladder(arm: SimulatedSlave, ik: DampedLeastSquaresIK) -> None:
+    """Lost commands: PREDICTING, HOLD after 50 ms, RETRACT after 500 ms; the link's return latches FAULT
+    until a re-arm at the tip; the arm never goes deeper while the link is down."""
+    from telesurg.teleop import Supervisor, SupervisorParams
+
+    sup = Supervisor(SupervisorParams())
+    station = SlaveStation(arm, ik, mapping=MAPPING, supervisor=sup)
+    cmd = _command_at(-15.0)
+    st = engaged(station, arm, cmd)
+    assert st.safety_state == SafetyState.IDLE
+    states = []
+    k = 0
+    for _ in range(20):  # fresh commands
+        k += 1
+        states.append(station.tick(k * DT, cmd).safety_state)
+    assert states[-1] == SafetyState.FRESH
+    z_before = station.tick((k := k + 1) * DT, cmd).depth_mm
+    seen = {}
+    for _ in range(600):  # the link is down for 0.6 s
+        k += 1
+        st = station.tick(k * DT, None)
+        seen.setdefault(SafetyState(st.safety_state), k)
+        assert st.depth_mm <= z_before + 0.05  # never deeper than where the link was lost
+    last_fresh = 21
+    assert seen[SafetyState.PREDICTING] - last_fresh <= 3
+    assert 49 <= seen[SafetyState.HOLD] - last_fresh <= 53
+    assert 499 <= seen[SafetyState.RETRACT] - last_fresh <= 503
+    k += 1
+    assert station.tick(k * DT, cmd).safety_state == SafetyState.FAULT  # the link came back: latched
+    for _ in range(50):
+        k += 1
+        assert station.tick(k * DT, cmd).safety_state == SafetyState.FAULT
+    tip = station.tick((k := k + 1) * DT, cmd)
+    at_tip = cmd._replace(x_mm=tip.x_mm, y_mm=tip.y_mm, z_mm=tip.depth_mm)
+    for _ in range(150):  # a fresh link for 0.1 s, then the REARM edge with the command at the tip
+        k += 1
+        station.tick(k * DT, at_tip)
+    k += 1
+    st = station.tick(k * DT, at_tip._replace(buttons=int(Button.ENABLE | Button.REARM)))
+    assert st.safety_state == SafetyState.FRESH
+    assert [t.reason for t in sup.transitions][-1] == "rearm"

@@ -71,6 +71,7 @@ _new = tuple.__new__
 _INF = math.inf
 _NAN = math.nan
 _ENABLE = int(Button.ENABLE)
+_REARM = int(Button.REARM)
 _CLUTCH = int(Button.CLUTCH)
 _SENSOR_OK = int(Status.SENSOR_OK)
 _PREDICTED = int(Status.COMMAND_PREDICTED)
@@ -327,6 +328,14 @@ class SlaveStation:
         ``z_contact`` of the position predictor's ``aux``).
     start_ik : DampedLeastSquaresIK, optional
         Solver of :meth:`start_q` (more iterations); default ``ik``.
+    supervisor : Supervisor, optional
+        The live runtime's safety ladder (:class:`~telesurg.teleop.Supervisor`):
+        each tick it is given the accepted command (or nothing, when the
+        command is missing or the predictor rejected it) with the arm's
+        measured tip and force, and the arm servos to the target it allows —
+        the command, the guarded prediction, the hold pose, the retract path;
+        the state's ``safety_state`` is its state.  Without one (the simulated
+        study) an ESTOP latches a hold and the state is FRESH, PREDICTING or FAULT.
 
     Attributes
     ----------
@@ -338,7 +347,7 @@ class SlaveStation:
 
     def __init__(self, device: SlaveDevice, ik: DampedLeastSquaresIK, *, mapping: MasterSlaveMapping | None = None,
                  position_predictor: Any = None, contact_force_N: float = 0.0,
-                 start_ik: DampedLeastSquaresIK | None = None) -> None:
+                 start_ik: DampedLeastSquaresIK | None = None, supervisor: Any = None) -> None:
         from telesurg.kinematics import DampedLeastSquaresIK
         from telesurg.teleop import _chain
 
@@ -354,6 +363,15 @@ class SlaveStation:
         self.mapping = _mapping(mapping)
         self.position_predictor = _check_predictor("position_predictor", position_predictor)
         self.contact_force_N = _non_negative("contact_force_N", contact_force_N)
+        from telesurg.teleop._supervisor import Supervisor
+
+        if supervisor is not None and not isinstance(supervisor, Supervisor):
+            raise ConfigError(f"supervisor must be a Supervisor, found {type(supervisor).__name__}")
+        self.supervisor = supervisor
+        self._sbuf = np.zeros(3)
+        self._tip_mm = np.zeros(3)
+        self._force_N = np.zeros(3)
+        self._safety = _FRESH
         self._geo = _chain.geometry(self.mapping)
         self._cavity = hasattr(type(device), "in_cavity")
         self._target = _chain.slave_target
@@ -414,7 +432,12 @@ class SlaveStation:
         if self.position_predictor is not None:
             self.position_predictor.reset(np.array(command[:3], dtype=np.float64), float(t0_s))
         self._fz = float(self.device.measured_cf()[2])
-        return self._state(command[0], command[1], command[2], False)
+        state = self._state(command[0], command[1], command[2], False)
+        if self.supervisor is not None:
+            self.supervisor.reset(int(round(t0_s * 1e9)))
+            self._safety = int(self.supervisor.state)
+            state = state._replace(safety_state=self._safety)
+        return state
 
     @property
     def done(self) -> bool:
@@ -454,6 +477,21 @@ class SlaveStation:
             x, y, z = p.tolist()
             predicted = not pred.accepted
         self.command_predicted = predicted
+        sup = self.supervisor
+        if sup is not None:  # the safety ladder decides where the arm may go (teleop._supervisor)
+            sb = self._sbuf
+            sb[0] = x
+            sb[1] = y
+            sb[2] = z
+            out = sup.step(int(round(t_s * 1e9)), None if predicted else sb,
+                           rearm=fresh and bool(buttons & _REARM), estop=estop, tip_mm=self._tip_mm,
+                           depth_mm=float(self._tip_mm[2]), force_N=self._force_N, joints_ok=True)
+            target = out.target_mm
+            if target is None:  # PREDICTING: the prediction, bounded by the supervisor
+                target = sup.guard_prediction(sb)
+            x, y, z = target.tolist()
+            self._safety = int(out.state)
+            buttons = _ENABLE  # the supervisor's target is servoed in every state (a hold is a target)
         if not self._fault and buttons & _ENABLE and not buttons & _CLUTCH:
             self._target(x, y, z, qw, qx, qy, qz, roll, self._geo, self._tbuf)
             res = self._solve(self._tgt_p, self._tgt_r, self._q, self._q_sec)
@@ -469,6 +507,13 @@ class SlaveStation:
         px, py, pz, _ = tip.tolist()
         fx, fy, fz, mx, my, mz = dev.measured_cf().tolist()
         self._fz = fz
+        tm, fm = self._tip_mm, self._force_N
+        tm[0] = px
+        tm[1] = py
+        tm[2] = pz
+        fm[0] = fx
+        fm[1] = fy
+        fm[2] = fz
         if self._z_contact != self._z_contact and fz > self.contact_force_N:
             self._z_contact = pz
         dx = x - px
@@ -479,6 +524,9 @@ class SlaveStation:
             status |= _PREDICTED
         if self._cavity and dev.in_cavity:  # type: ignore[attr-defined]
             status |= _IN_CAVITY
-        safety = _FAULT if self._fault else (_PREDICTING if predicted else _FRESH)
+        if self.supervisor is not None:
+            safety = self._safety
+        else:
+            safety = _FAULT if self._fault else (_PREDICTING if predicted else _FRESH)
         return _new(State, (fx, fy, fz, mx, my, mz, px, py, pz, math.sqrt(dx * dx + dy * dy + dz * dz), safety,
                             status))
