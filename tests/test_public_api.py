@@ -10,7 +10,8 @@ import pytest
 
 SUBPACKAGES = [
     "telesurg.data", "telesurg.channel", "telesurg.kinematics", "telesurg.predict", "telesurg.align",
-    "telesurg.model", "telesurg.sim", "telesurg.report", "telesurg.cli", "telesurg.errors", "telesurg.link", "telesurg.teleop",
+    "telesurg.model", "telesurg.sim", "telesurg.report", "telesurg.cli", "telesurg.errors", "telesurg.link",
+    "telesurg.teleop",
 ]
 
 

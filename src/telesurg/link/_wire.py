@@ -442,7 +442,8 @@ def decode_body(mtype: int, plain: bytes) -> Command | State | Reasoned | None:
             _, _, _, w, x, y, z, _, buttons = values
             norm2 = w * w + x * x + y * y + z * z
             if not abs(norm2 - 1.0) <= 2.0 * QUAT_TOL:
-                raise PacketRejected(Drop.MALFORMED, f"orientation must be a unit quaternion, norm {math.sqrt(norm2)!r}")
+                raise PacketRejected(Drop.MALFORMED,
+                                     f"orientation must be a unit quaternion, norm {math.sqrt(norm2)!r}")
             if buttons & ~KNOWN_BUTTONS:
                 raise PacketRejected(Drop.MALFORMED, f"unknown button bits 0x{buttons & ~KNOWN_BUTTONS:x}")
             return _new_header(Command, values)

@@ -82,20 +82,19 @@ class Scheduler:
         self.skipped = 0
         self.overruns = 0
 
-    def start(self, t0_ns: int | None = None) -> None:
-        """Start a new grid at ``t0_ns`` (default: now) and new statistics; the first tick is at ``t0``."""
-        self._t0 = self.clock.now_ns() if t0_ns is None else int(t0_ns)
+    def start(self, t0_ns: int | None = None) -> int:
+        """Start a new grid at ``t0_ns`` (default: now) and new statistics; return the origin (the first tick)."""
+        t0 = self._t0 = self.clock.now_ns() if t0_ns is None else int(t0_ns)
         self._k = -1
         self._n = 0
         self.skipped = 0
         self.overruns = 0
+        return t0
 
     def wait(self) -> Tick:
         """Wait for the next slot's deadline and return the tick."""
-        if self._t0 is None:
-            self.start()
-        t0, period = self._t0, self.period_ns
-        assert t0 is not None
+        t0 = self._t0 if self._t0 is not None else self.start()
+        period = self.period_ns
         k = self._k + 1
         deadline = t0 + k * period
         now = self.clock.now_ns()
