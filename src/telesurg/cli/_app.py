@@ -353,3 +353,8 @@ register_link_commands(app)
 from telesurg.cli._log_cli import register_log_commands  # noqa: E402
 
 register_log_commands(app)
+
+# ------------------------------------------------------------------ live tele-operation
+from telesurg.cli._teleop_cli import register_teleop_commands  # noqa: E402
+
+register_teleop_commands(app)

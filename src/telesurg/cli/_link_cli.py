@@ -11,6 +11,7 @@ import signal
 import threading
 from collections.abc import Iterator
 from contextlib import contextmanager
+from pathlib import Path
 from typing import Annotated, Any
 
 import typer
@@ -92,6 +93,8 @@ def netem(
     seed: Annotated[int, typer.Option("--seed", help="Seed of the impairment (one stream per direction).")] = 0,
     duration_s: Annotated[float | None, typer.Option("--duration-s", help="Stop after this many seconds "
                                                                           "(default: at SIGINT/SIGTERM).")] = None,
+    ready_file: Annotated[Path | None, typer.Option("--ready-file", hidden=True,
+                                                    help="Write the bound HOST:PORT here once listening.")] = None,
     as_json: JsonOpt = False,
 ) -> None:
     """Relay UDP between master and slave through the channel model: loss, bursts, outage, delay, bit errors, a
@@ -110,6 +113,9 @@ def netem(
         bottleneck_on=_BOTTLENECK_CHOICES[bottleneck],
     )
     with NetemProxy(listen_addr, forward_addr, config) as proxy, _stop_on_signals(proxy.stop):
+        from telesurg.teleop._process import write_ready_file
+
+        write_ready_file(ready_file, proxy.listen_address)
         _err.print(f"netem: listening on {_fmt(proxy.listen_address)}, forwarding to "
                    f"{_fmt(proxy.forward_address)} from {_fmt(proxy.relay_address)}",
                    markup=False, highlight=False, soft_wrap=True)

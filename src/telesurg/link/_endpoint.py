@@ -393,6 +393,27 @@ class Endpoint:
         r = np.fromiter(self._rtt_ns, dtype=np.float64) * 1e-6
         return {"p50": float(np.percentile(r, 50)), "p99": float(np.percentile(r, 99))}
 
+    def snapshot(self) -> dict[str, Any]:
+        """Cheap live metrics (a log or a view once a second; :meth:`stats` sorts every RTT sample).
+
+        ``accepted``, ``dropped`` (by group), ``sent``, ``paced_out``, the latest
+        ``rtt_ms`` (None without a sample), ``qdelay_ms``, ``since_rx_s`` and the
+        rate controller's ``rate`` metrics.
+        """
+        drops = self._drops
+        last = self._rtt_ns[-1] * 1e-6 if self._rtt_ns else None
+        return {
+            "established": self.established,
+            "accepted": sum(v for k, v in self._accepted.items() if k not in HANDSHAKE_TYPES),
+            "dropped": {group: sum(drops[r] for r in reasons) for group, reasons in DROP_GROUPS.items()},
+            "sent": sum(self._sent.values()),
+            "paced_out": self._paced_out,
+            "rtt_ms": last,
+            "qdelay_ms": self._qdelay.qdelay_ns * 1e-6,
+            "since_rx_s": self.since_last_rx_s(),
+            "rate": self.controller.metrics() if self.controller is not None else None,
+        }
+
     def stats(self) -> dict[str, Any]:
         """Counts and link metrics, JSON-ready.
 

@@ -31,12 +31,14 @@ from ._log import (
     SessionLog,
     SessionRecord,
     TopicLog,
+    compare_sessions,
     export_demonstration_csv,
     read_session,
     session_topics,
     summarize,
 )
 from ._operator import Teleoperator, TeleoperatorCommand, TeleoperatorParams, sample_teleoperator
+from ._live import LIVE_PREDICTORS, MasterSession, SlaveSession, live_predictor
 from ._phantom import PhantomMaster
 from ._runtime import LinkedStation, Runtime, RuntimeConfig, ValueErrorInjector
 from ._scheduler import Scheduler, Tick
@@ -64,11 +66,16 @@ __all__ = [
     "SessionLog",
     "SessionRecord",
     "TopicLog",
+    "compare_sessions",
     "export_demonstration_csv",
     "read_session",
     "session_topics",
     "summarize",
+    "LIVE_PREDICTORS",
     "LinkedStation",
+    "MasterSession",
+    "SlaveSession",
+    "live_predictor",
     "PhantomMaster",
     "Runtime",
     "RuntimeConfig",

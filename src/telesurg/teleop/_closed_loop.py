@@ -369,12 +369,13 @@ class ClosedLoop:
             for mode in FeedbackMode
         }
         self.slave_station = SlaveStation(self.slave_device, self.ik, mapping=self.mapping, start_ik=self._ik_start)
-        self._ref_tip_mm = 1e3 * np.asarray(self.mapping.reference_tip_in_port_m, dtype=np.float64)
 
     # ------------------------------------------------------------------ helpers
     def hand_from_tip_mm(self, tip_in_port_mm: NDArray[np.float64]) -> NDArray[np.float64]:
         """Hand displacement (master mm, port axes) that maps to a trocar-tip position (port, mm)."""
-        return (np.asarray(tip_in_port_mm, dtype=np.float64) - self._ref_tip_mm) / self.config.motion_scale
+        from telesurg.teleop._devices import hand_from_tip_mm
+
+        return hand_from_tip_mm(self.mapping, tip_in_port_mm)
 
     def slave_target(self, hand_mm: NDArray[np.float64], roll_rad: float = 0.0) -> tuple[NDArray, NDArray, NDArray]:
         """Master joints and the slave's IK target for a hand position and stylus roll (checked helper, for tests).

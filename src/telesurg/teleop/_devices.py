@@ -126,6 +126,16 @@ def _mapping(mapping: MasterSlaveMapping | None) -> MasterSlaveMapping:
     return m
 
 
+def hand_from_tip_mm(mapping: MasterSlaveMapping, tip_in_port_mm: ArrayLike) -> NDArray[np.float64]:
+    """Hand displacement (master mm, port axes) that maps to a trocar-tip position (port frame, mm).
+
+    The inverse of section 2.5's translation mapping about its reference: the
+    tip minus the reference tip, divided by the motion scale.
+    """
+    ref_mm = 1e3 * np.asarray(mapping.reference_tip_in_port_m, dtype=np.float64)
+    return (np.asarray(tip_in_port_mm, dtype=np.float64) - ref_mm) / mapping.motion_scale
+
+
 def _dt(dt_s: object) -> float:
     if isinstance(dt_s, bool) or not isinstance(dt_s, int | float) or not (math.isfinite(dt_s) and dt_s > 0.0):
         raise ConfigError(f"dt_s must be a finite number > 0, found {dt_s!r}")

@@ -74,6 +74,7 @@ __all__ = [
     "SessionLog",
     "SessionRecord",
     "TopicLog",
+    "compare_sessions",
     "export_demonstration_csv",
     "read_session",
     "session_topics",
@@ -1187,19 +1188,67 @@ def _safety_summary(topic: TopicLog, start_ns: int, end_ns: int) -> dict[str, An
     return {"transitions": transitions, "time_in_state_s": time_in, "final_state": state}
 
 
-def _tracking_rms_mm(command: TopicLog, tip: TopicLog) -> float | None:
-    """RMS distance between the tip and the latest command at or before each tip sample, mm."""
-    c_order = np.argsort(command.t_ns, kind="stable")
-    t_cmd = command.t_ns[c_order]
-    p_cmd = command.column("position_mm")[c_order]
-    t_tip = tip.t_ns
-    p_tip = np.column_stack([tip.column(f"pose.position.{a}") for a in "xyz"]) * 1e3
-    k = np.searchsorted(t_cmd, t_tip, side="right") - 1
+def _rms_against_latest(t_ref: NDArray[np.int64], v_ref: NDArray[np.float64], t: NDArray[np.int64],
+                        v: NDArray[np.float64]) -> float | None:
+    """RMS norm of ``v`` minus the latest ``v_ref`` sample at or before each ``t`` (None if none precedes)."""
+    order = np.argsort(t_ref, kind="stable")
+    k = np.searchsorted(t_ref[order], t, side="right") - 1
     ok = k >= 0
     if not ok.any():
         return None
-    err = p_tip[ok] - p_cmd[k[ok]]
+    err = v[ok] - v_ref[order][k[ok]]
     return float(np.sqrt(np.nanmean(np.sum(err * err, axis=1))))
+
+
+def _tip_mm(tip: TopicLog) -> NDArray[np.float64]:
+    return np.column_stack([tip.column(f"pose.position.{a}") for a in "xyz"]) * 1e3
+
+
+def _tracking_rms_mm(command: TopicLog, tip: TopicLog) -> float | None:
+    """RMS distance between the tip and the latest command at or before each tip sample, mm."""
+    return _rms_against_latest(command.t_ns, command.column("position_mm"), tip.t_ns, _tip_mm(tip))
+
+
+def compare_sessions(master_path: PathLike, slave_path: PathLike) -> dict[str, Any]:
+    """What the operator asked for against what the patient got: one session's master and slave logs.
+
+    Both logs are on one time base (``CLOCK_MONOTONIC`` of one machine), so each
+    sample is compared with the latest sample of the other end at or before it.
+
+    Returns
+    -------
+    dict
+        ``tracking_rms_mm``: the slave's measured tip against the master's
+        latest command (network delay, prediction, supervisor and IK lag
+        together); ``prediction_rms_mm``: the position the slave followed
+        (received, predicted or the supervisor's) against the master's latest
+        command; ``force_rms_N``: the force the master rendered from
+        (received or predicted) against the slave's latest sensed force.
+        Entries are None when a log lacks the topics.
+
+    Raises
+    ------
+    DataError
+        As for :func:`read_session`, or if the logs are not a master's and a slave's.
+    """
+    m, s = read_session(master_path), read_session(slave_path)
+    if m.process != "master" or s.process != "slave":
+        raise DataError(f"expected a master's and a slave's log, found {m.process!r} ({m.path}) and "
+                        f"{s.process!r} ({s.path})")
+    out: dict[str, Any] = {"tracking_rms_mm": None, "prediction_rms_mm": None, "force_rms_N": None}
+    m_cmd, s_tip, s_cmd = m.of("command"), s.of("tip_pose"), s.of("command")
+    if m_cmd is not None and s_tip is not None:
+        out["tracking_rms_mm"] = _tracking_rms_mm(m_cmd, s_tip)
+    if m_cmd is not None and s_cmd is not None:
+        out["prediction_rms_mm"] = _rms_against_latest(m_cmd.t_ns, m_cmd.column("position_mm"), s_cmd.t_ns,
+                                                       s_cmd.column("position_mm"))
+    m_force, s_wrench = m.of("prediction"), s.of("wrench")
+    if m_force is not None and s_wrench is not None:
+        keep = np.array([msg.get("stream") == "force" for msg in m_force.messages], dtype=bool)
+        if keep.any():
+            out["force_rms_N"] = _rms_against_latest(s_wrench.t_ns, s_wrench.column("force_N"),
+                                                     m_force.t_ns[keep], m_force.column("mean")[keep])
+    return _finite(out)  # type: ignore[no-any-return]
 
 
 def summarize(path: PathLike) -> dict[str, Any]:

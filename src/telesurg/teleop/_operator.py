@@ -58,7 +58,7 @@ from typing import Any, NamedTuple
 import numpy as np
 
 from telesurg.errors import ConfigError
-from telesurg.sim import OperatorParams, sample_novice
+from telesurg.sim import OperatorParams, sample_operator
 
 __all__ = ["TeleoperatorCommand", "TeleoperatorParams", "Teleoperator", "sample_teleoperator"]
 
@@ -87,7 +87,7 @@ class TeleoperatorParams:
     ----------
     technique : OperatorParams
         Hand impedance, speeds, hesitation, tremor, drift, twisting, pauses,
-        hold and retraction (drawn with :func:`telesurg.sim.sample_novice`).
+        hold and retraction (drawn with :func:`telesurg.sim.sample_operator`).
         Its ``reaction_time_s`` is the **haptic** reaction time; speeds are
         trocar speeds, mm/s; drift and tremor act on the hand (master mm).
     visual_delay_s : float
@@ -152,8 +152,8 @@ class TeleoperatorParams:
         return asdict(self)
 
 
-def sample_teleoperator(rng: np.random.Generator) -> TeleoperatorParams:
-    """Draw one novice participant (the same population for every study condition).
+def sample_teleoperator(rng: np.random.Generator, *, population: str = "novice") -> TeleoperatorParams:
+    """Draw one participant: a novice by default (the study's population, the same for every condition).
 
     The hand technique is :func:`telesurg.sim.sample_novice` (its table gives
     speeds, impedance, tremor, drift, hesitation, the haptic reaction time
@@ -194,6 +194,9 @@ def sample_teleoperator(rng: np.random.Generator) -> TeleoperatorParams:
     ----------
     rng : numpy.random.Generator
         Source of randomness (owned by the caller).
+    population : {"novice", "expert"}, default "novice"
+        Whose hand technique (:func:`telesurg.sim.sample_operator`); the
+        perception and decision parameters above are drawn alike for both.
 
     Returns
     -------
@@ -201,7 +204,7 @@ def sample_teleoperator(rng: np.random.Generator) -> TeleoperatorParams:
     """
     if not isinstance(rng, np.random.Generator):
         raise ConfigError(f"rng must be a numpy.random.Generator, found {type(rng).__name__}")
-    technique = sample_novice(rng)
+    technique = sample_operator(population, rng)
     u = rng.uniform
     ignores = bool(rng.random() < 0.2)
     heed = float(u(1.0, 6.0))

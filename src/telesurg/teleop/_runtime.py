@@ -37,6 +37,8 @@ from ._scheduler import Scheduler
 __all__ = ["LinkedStation", "Runtime", "RuntimeConfig", "ValueErrorInjector"]
 
 Message = Command | State
+#: Idle work stops this long before the scheduler's spin starts (one log message costs 10-25 µs).
+IDLE_MARGIN_S = 100e-6
 _ESTOP, _BYE = int(MsgType.ESTOP), int(MsgType.BYE)
 
 
@@ -163,6 +165,10 @@ class Runtime:
         Default: a wall-clock scheduler from ``config``; tests pass one on a simulated clock.
     on_tick : callable, optional
         ``on_tick(t_s, received, sent)`` after each tick (logging, the live view).
+    idle : callable, optional
+        ``idle(until_ns)`` after each tick: work that may use the time left
+        before the next slot (writing the session log), and must return by
+        ``until_ns`` (:data:`IDLE_MARGIN_S` before the scheduler's spin).
     """
 
     def __init__(
@@ -174,6 +180,7 @@ class Runtime:
         injector: ValueErrorInjector | None = None,
         scheduler: Scheduler | None = None,
         on_tick: Callable[[float, Any, Any], None] | None = None,
+        idle: Callable[[int], None] | None = None,
     ) -> None:
         self.endpoint = endpoint
         self.station = station
@@ -182,6 +189,8 @@ class Runtime:
         self.scheduler = scheduler if scheduler is not None else Scheduler(
             self.config.period_s, spin_s=self.config.spin_s, clock=endpoint.clock)
         self.on_tick = on_tick
+        self.idle = idle
+        self._idle_margin_ns = int(round((self.config.spin_s + IDLE_MARGIN_S) * 1e9))
         self.role = endpoint.role
         self._want = int(MsgType.COMMAND) if self.role == "slave" else int(MsgType.STATE)
         self._send_type = int(MsgType.STATE) if self.role == "slave" else int(MsgType.COMMAND)
@@ -287,6 +296,10 @@ class Runtime:
         self._n_ticks = i + 1
         if self.on_tick is not None:
             self.on_tick(t_s, received, out)
+        if self.idle is not None:
+            nxt = self.scheduler.next_deadline_ns
+            if nxt is not None:
+                self.idle(nxt - self._idle_margin_ns)
         if self.peer_bye:
             self.stopped_by = self.stopped_by or "peer said BYE"
             return False
@@ -298,8 +311,9 @@ class Runtime:
     def finish(self) -> None:
         """End of the run: unfreeze the heap and tell the peer (unless it left first)."""
         gc.unfreeze()
-        if not self.peer_bye:
-            self.endpoint.send(MsgType.BYE, Reasoned(0), paced=False)
+        if not self.peer_bye:  # three copies: one lost BYE must not leave the peer waiting for its timeouts
+            for _ in range(3):
+                self.endpoint.send(MsgType.BYE, Reasoned(0), paced=False)
 
     def _summary(self) -> dict[str, Any]:
         s = self.scheduler.stats()

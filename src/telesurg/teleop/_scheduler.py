@@ -120,9 +120,26 @@ class Scheduler:
         return Tick(k, deadline, late, skipped)
 
     @property
+    def next_deadline_ns(self) -> int | None:
+        """Deadline of the next slot on the grid (None before :meth:`start`)."""
+        return None if self._t0 is None else self._t0 + (self._k + 1) * self.period_ns
+
+    @property
     def ticks(self) -> int:
         """Ticks run so far."""
         return self._n
+
+    def recent(self, n: int = 1000) -> dict[str, Any]:
+        """Cheap live statistics (for a log or a view once a second): ticks, overruns, skipped so far and the
+        lateness p50/p99/max (µs) of the last ``n`` ticks."""
+        m = min(self._n, self._late.size, max(1, int(n)))
+        late: dict[str, float | None] = {"p50": None, "p99": None, "max": None}
+        if self._n:
+            i = self._n % self._late.size
+            w = self._late[max(0, i - m) : i] if i >= m else np.concatenate((self._late[i - m :], self._late[:i]))
+            p50, p99 = np.percentile(w, (50, 99)) * 1e-3
+            late = {"p50": float(p50), "p99": float(p99), "max": float(w.max()) * 1e-3}
+        return {"ticks": self._n, "overruns": self.overruns, "skipped": self.skipped, "lateness_us": late}
 
     def stats(self) -> dict[str, Any]:
         """Rate (ticks run / elapsed grid time), lateness p50/p99/max (µs), overruns, skipped slots."""

@@ -119,6 +119,15 @@ class MasterStation:
         Axial force above which a state shows skin contact.
     dt_s : float, default 1e-3
         Tick, s (for the velocity of a device without ``measured_cv``).
+    fade_after_s : float, optional
+        Link-loss fade (the live runtime): once no ``STATE`` has arrived for
+        longer than this, the force on the hand fades linearly to zero over
+        ``fade_s``; when states return it fades back in at the same rate, so
+        the hand never feels a step from the link (the safe state of the
+        master, section 2.6's passivity in spirit).  None (the simulated
+        study, where a state arrives every tick): no fade.
+    fade_s : float, default 0.015
+        Duration of a full fade (out or in).
 
     Attributes
     ----------
@@ -128,11 +137,15 @@ class MasterStation:
         After a tick: the rendered force is not the received one.
     estop_received : bool
         The peer has sent an ESTOP (latched until :meth:`reset`).
+    feedback_gain : float
+        After a tick: the link fade's gain on the force (1 without a fade).
+    feedback_N : tuple of float
+        After a tick: the slave force the renderer was given (received, or the predictor's), N.
     """
 
     def __init__(self, device: MasterDevice, renderer: HapticRenderer, *, mapping: MasterSlaveMapping | None = None,
                  force_predictor: Any = None, feedback_latency_s: float = 0.0, contact_force_N: float = 0.0,
-                 dt_s: float = 1e-3) -> None:
+                 dt_s: float = 1e-3, fade_after_s: float | None = None, fade_s: float = 0.015) -> None:
         from telesurg.haptics import HapticRenderer
         from telesurg.haptics._assistance import (
             IN_ANGLE,
@@ -164,6 +177,11 @@ class MasterStation:
         self.feedback_latency_s = _non_negative("feedback_latency_s", feedback_latency_s)
         self.contact_force_N = _non_negative("contact_force_N", contact_force_N)
         self.dt_s = _dt(dt_s)
+        self.fade_after_s = None if fade_after_s is None else _non_negative("fade_after_s", fade_after_s)
+        fade = _non_negative("fade_s", fade_s)
+        if fade == 0.0:
+            raise ConfigError("fade_s must be > 0 (a zero-length fade is a force step)")
+        self.fade_s = fade
         self._geo = _chain.geometry(self.mapping)
         self._differentiate = not callable(getattr(type(device), "measured_cv", None))
         self._no_twist = np.zeros(6)
@@ -195,6 +213,9 @@ class MasterStation:
         self.reachable = True
         self.force_predicted = False
         self.estop_received = False
+        self.feedback_gain = 1.0
+        self.feedback_N = (0.0, 0.0, 0.0)
+        self._t_fresh = _NAN
 
     def reset(self, t0_s: float = 0.0) -> Command:
         """Start a trial (or a session) at ``t0_s``: nothing seen yet; returns the command of the device's pose now."""
@@ -232,6 +253,11 @@ class MasterStation:
         return self._out
 
     @property
+    def device_force_N(self) -> NDArray[np.float64]:
+        """The force sent to the device by the last tick (device frame, N, after the link fade); a buffer."""
+        return self._force
+
+    @property
     def done(self) -> bool:
         """The device says the task is over (a simulated operator or a replay); False otherwise."""
         return bool(self.device.done) if self._has_done else False  # type: ignore[attr-defined]
@@ -250,6 +276,7 @@ class MasterStation:
         else:
             st = self._last = received
             fresh = True
+            self._t_fresh = t_s
         fx, fy, fz, tx, ty, tz, x, y, d, _, _, status = st
         pred = self.force_predictor
         if pred is not None:
@@ -267,6 +294,7 @@ class MasterStation:
             self.force_predicted = not pred.accepted
         else:
             self.force_predicted = not fresh
+        self.feedback_N = (fx, fy, fz)
         if fresh:
             if self._t_contact == _INF and fz > self.contact_force_N:
                 self._t_contact = t_s - self.feedback_latency_s
@@ -290,10 +318,23 @@ class MasterStation:
         out = self._out
         self.renderer.render_into(inp, out)
         self._to_device(out, geo, self._force)
+        if self.fade_after_s is not None:
+            self._fade(t_s)
         if self._sees:
             dev.observe(t_s, x, y, ex, ey, self._t_contact, self._t_through)  # type: ignore[attr-defined]
         dev.servo_cf(self._force)
         return self._command()
+
+    def _fade(self, t_s: float) -> None:
+        """The link-loss fade: move the gain toward 0 (states missing too long) or 1 at ``dt / fade_s`` a tick."""
+        t_fresh = self._t_fresh
+        lost = not t_fresh == t_fresh or t_s - t_fresh > self.fade_after_s  # type: ignore[operator]
+        g = self.feedback_gain
+        step = self.dt_s / self.fade_s
+        g = max(0.0, g - step) if lost else min(1.0, g + step)
+        self.feedback_gain = g
+        if g < 1.0:
+            self._force *= g
 
     def _command(self) -> Command:
         c = self._cmd
@@ -343,6 +384,9 @@ class SlaveStation:
         After a tick: the IK reached its tolerances.
     command_predicted : bool
         After a tick: the followed position is not the received one.
+    followed_mm : tuple of float
+        After a tick: the tip position the arm was servoed to (port frame, mm): the
+        command, the prediction, or the supervisor's hold or retract target.
     """
 
     def __init__(self, device: SlaveDevice, ik: DampedLeastSquaresIK, *, mapping: MasterSlaveMapping | None = None,
@@ -397,6 +441,7 @@ class SlaveStation:
         self._fault = False
         self.ik_converged = True
         self.command_predicted = False
+        self.followed_mm = (0.0, 0.0, 0.0)
 
     def _targets(self, x: float, y: float, z: float, qw: float, qx: float, qy: float, qz: float, roll: float) -> bool:
         return bool(self._target(x, y, z, qw, qx, qy, qz, roll, self._geo, self._tbuf))
@@ -438,6 +483,11 @@ class SlaveStation:
             self._safety = int(self.supervisor.state)
             state = state._replace(safety_state=self._safety)
         return state
+
+    @property
+    def last_command(self) -> Command:
+        """The last command received (the orientation and buttons the arm follows)."""
+        return self._last
 
     @property
     def done(self) -> bool:
@@ -498,6 +548,7 @@ class SlaveStation:
             self._q = res.q
             self.ik_converged = res.converged
         self.device.servo_jp(self._q)
+        self.followed_mm = (x, y, z)
         return self._state(x, y, z, predicted)
 
     def _state(self, x: float, y: float, z: float, predicted: bool) -> State:
