@@ -104,13 +104,18 @@ def _model(path: Path | None) -> Any:
     return load_default_model() if path is None else ExpertModel.load(str(path))
 
 
-def _log(path: Path | None, process: str, foxglove: int | None) -> Any:
-    from telesurg.teleop import SessionLog
-
+def _check_log(path: Path | None, foxglove: int | None) -> None:
     if foxglove is not None and path is None:
         raise ConfigError("--foxglove: needs --log FILE.mcap (the live view serves the log's channels)")
     if foxglove is not None and not 0 <= foxglove <= 65535:
         raise ConfigError(f"--foxglove: expected a port in 0-65535, found {foxglove}")
+    if path is not None and path.exists():
+        raise ConfigError(f"--log: {path} exists; a session log is never overwritten")
+
+
+def _log(path: Path | None, process: str, foxglove: int | None) -> Any:
+    from telesurg.teleop import SessionLog
+
     if path is None:
         return None
     return SessionLog(path, process=process, flush_interval_s=LIVE_FLUSH_S, live=foxglove is not None,
@@ -183,12 +188,14 @@ def slave(
     address = _host_port("--listen", listen, allow_zero=True)
     config = RuntimeConfig(duration_s=_duration(duration_s), handshake_timeout_s=_positive("--wait-s", wait_s),
                            realtime=realtime, cpu=cpu)
+    seed, predictor, inject_error = _seed(seed), _predictor(predictor), _rate("--inject-error", inject_error)
+    controller = _controller(congestion)
+    _check_log(log, foxglove)
     psk = load_keyfile(key)
-    session = SlaveSession(_model(model), np.random.default_rng([_seed(seed), 0]), predictor=_predictor(predictor),
-                           log=None)
-    injector = _injector(_rate("--inject-error", inject_error), seed, 1)
+    session = SlaveSession(_model(model), np.random.default_rng([seed, 0]), predictor=predictor)
+    injector = _injector(inject_error, seed, 1)
     session.log = _log(log, "slave", foxglove)
-    endpoint = Endpoint.open(address, role="slave", psk=psk, controller=_controller(congestion))
+    endpoint = Endpoint.open(address, role="slave", psk=psk, controller=controller)
     write_ready_file(ready_file, endpoint.local_address)
     if not as_json:
         _err.print(f"slave: listening on {format_address(endpoint.local_address)}", markup=False, highlight=False)
@@ -238,23 +245,26 @@ def master(
 
     peer = _host_port("--connect", connect, allow_zero=False)
     config = RuntimeConfig(duration_s=_duration(duration_s), realtime=realtime, cpu=cpu)
+    seed, predictor, inject_error = _seed(seed), _predictor(predictor), _rate("--inject-error", inject_error)
+    mode, controller = _mode(mode), _controller(congestion)
+    if operator != "phantom":
+        operator = _operator(operator)
+    _check_log(log, foxglove)
+    peer = _resolve(peer)
     psk = load_keyfile(key)
     device = None
     if operator == "phantom":
         from telesurg.teleop import PhantomMaster
 
         device = PhantomMaster()
-    else:
-        operator = _operator(operator)
-    session = MasterSession(_model(model), np.random.default_rng([_seed(seed), 2]), mode=_mode(mode),
-                            predictor=_predictor(predictor), operator=operator, device=device,
+    session = MasterSession(_model(model), np.random.default_rng([seed, 2]), mode=mode, predictor=predictor,
+                            operator=operator, device=device,
                             max_duration_s=duration_s if duration_s is not None else 60.0)
-    injector = _injector(_rate("--inject-error", inject_error), seed, 3)
+    injector = _injector(inject_error, seed, 3)
     session.log = _log(log, "master", foxglove)
-    peer = _resolve(peer)
     loopback = peer[0] in ("127.0.0.1", "::1")
     bind = ("::1" if loopback else "::", 0) if ":" in peer[0] else ("127.0.0.1" if loopback else "0.0.0.0", 0)
-    endpoint = Endpoint.open(bind, role="master", psk=psk, peer=peer, controller=_controller(congestion))
+    endpoint = Endpoint.open(bind, role="master", psk=psk, peer=peer, controller=controller)
     write_ready_file(ready_file, endpoint.local_address)
     result = run_session(session, endpoint, config, injector=injector, status_file=status_file,
                          view=_view(as_json, view))
