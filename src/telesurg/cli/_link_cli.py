@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import signal
 import threading
+import time
 from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
@@ -120,8 +121,11 @@ def netem(
                    f"{_fmt(proxy.forward_address)} from {_fmt(proxy.relay_address)}",
                    markup=False, highlight=False, soft_wrap=True)
         _err.file.flush()
+        cpu0 = time.process_time()
         proxy.run(duration_s)
         stats = proxy.stats()
+        stats["cpu_s"] = time.process_time() - cpu0
+        stats["cpu_fraction"] = stats["cpu_s"] / stats["elapsed_s"] if stats.get("elapsed_s") else None
         stats["listen"] = _fmt(proxy.listen_address)
         stats["forward"] = _fmt(proxy.forward_address)
 

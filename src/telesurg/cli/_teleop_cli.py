@@ -40,6 +40,8 @@ FoxgloveOpt = Annotated[int | None, typer.Option(
 RealtimeOpt = Annotated[bool, typer.Option("--realtime", help="Ask for SCHED_FIFO (and --cpu affinity); "
                                                               "carries on without where not permitted.")]
 CpuOpt = Annotated[int | None, typer.Option("--cpu", help="CPU to pin the loop to (with --realtime).")]
+LingerOpt = Annotated[bool, typer.Option("--linger", help="Keep running after the trial ends until "
+                                                         "--duration-s (fixed-length runs, benchmarks).")]
 CongestionOpt = Annotated[str, typer.Option("--congestion", help="Rate control of what this end sends: delay "
                                                                 "(delay-based, default), aimd (loss-based) or "
                                                                 "fixed (1 kHz).")]
@@ -223,6 +225,7 @@ def master(
                                                              "Phantom Premium through pyOpenHaptics).")]
     = "novice",
     duration_s: DurationOpt = None,
+    linger: LingerOpt = False,
     log: LogOpt = None,
     predictor: PredictorOpt = "ped",
     inject_error: ErrorOpt = 0.0,
@@ -249,6 +252,8 @@ def master(
     mode, controller = _mode(mode), _controller(congestion)
     if operator != "phantom":
         operator = _operator(operator)
+    if linger and duration_s is None:
+        raise ConfigError("--linger: needs --duration-s (it keeps running after the trial until then)")
     _check_log(log, foxglove)
     peer = _resolve(peer)
     psk = load_keyfile(key)
@@ -258,8 +263,8 @@ def master(
 
         device = PhantomMaster()
     session = MasterSession(_model(model), np.random.default_rng([seed, 2]), mode=mode, predictor=predictor,
-                            operator=operator, device=device,
-                            max_duration_s=duration_s if duration_s is not None else 60.0)
+                            operator=operator, device=device, linger=linger,
+                            max_duration_s=duration_s + 1.0 if duration_s is not None else 60.0)
     injector = _injector(inject_error, seed, 3)
     session.log = _log(log, "master", foxglove)
     loopback = peer[0] in ("127.0.0.1", "::1")

@@ -32,6 +32,7 @@ from telesurg.cli._common import JsonOpt, emit, err_console
 from telesurg.cli._teleop_cli import (
     DurationOpt,
     ErrorOpt,
+    LingerOpt,
     ModelOpt,
     PredictorOpt,
     SeedOpt,
@@ -131,6 +132,7 @@ def _combine(results: dict[str, dict[str, Any] | None], logs: dict[str, Path], c
         "overruns": _halves(results, "overruns"),
         "skipped": _halves(results, "skipped"),
         "stage_us": _halves(results, "stage_us"),
+        "cpu_fraction": {name: (r or {}).get("cpu_fraction") for name, r in results.items()},
         "predicting": slave.get("predicting"),
         "tracking_rms_mm": compare.get("tracking_rms_mm"),
         "prediction_rms_mm": compare.get("prediction_rms_mm"),
@@ -157,6 +159,7 @@ def _view_statuses(children: list[Child]) -> list[dict[str, Any]]:
 
 def teleop(
     duration_s: DurationOpt = None,
+    linger: LingerOpt = False,
     loss: Annotated[float, typer.Option("--loss", help="Loss rate of netem, each direction, in [0, 1].")] = 0.0,
     burst_ms: Annotated[float | None, typer.Option("--burst-ms", help="Mean loss burst (ms): Gilbert-Elliott "
                                                                       "loss.")] = None,
@@ -188,6 +191,8 @@ def teleop(
     from telesurg.teleop import compare_sessions, default_model_path, load_default_model
 
     duration_s = _duration(duration_s)
+    if linger and duration_s is None:
+        raise ConfigError("--linger: needs --duration-s (it keeps running after the trial until then)")
     loss = _rate("--loss", loss)
     inject_error = _rate("--inject-error", inject_error)
     predictor, mode, seed, operator = _predictor(predictor), _mode(mode), _seed(seed), _operator(operator)
@@ -240,6 +245,8 @@ def teleop(
                            "--log", str(logs["master"]), "--status-file", str(out_dir / ".master.status")]
             if duration_s is not None:
                 master_args += ["--duration-s", str(duration_s)]
+            if linger:
+                master_args += ["--linger"]
             if foxglove:
                 master_args += ["--foxglove", "8766"]
             master = Child("master", master_args, out_dir)

@@ -416,6 +416,9 @@ class MasterSession(_Session):
         The simulated operator's time limit.
     fade_after_s, fade_s : float, default 0.030, 0.015
         The link fade (:class:`~telesurg.teleop.MasterStation`).
+    linger : bool, default False
+        Keep ticking after the trial ends (the hand rests where the operator left it) until the
+        duration or a signal: a benchmark's fixed-length run.
     log, clock, stats_every
         As for :class:`SlaveSession`.
     """
@@ -425,7 +428,7 @@ class MasterSession(_Session):
     def __init__(self, model: ExpertModel, rng: np.random.Generator, *, mode: str = "PEDA",
                  predictor: str = "ped", operator: str = "novice", device: Any = None,
                  max_duration_s: float = 60.0, fade_after_s: float = 0.030, fade_s: float = 0.015,
-                 log: SessionLog | None = None, clock: Clock | None = None, stats_every: int = 1000) -> None:
+                 linger: bool = False, log: SessionLog | None = None, clock: Clock | None = None, stats_every: int = 1000) -> None:
         from telesurg.haptics import FeedbackMode, HapticRenderer, PEDAssistance
         from telesurg.kinematics import MasterSlaveMapping
         from telesurg.teleop._stations import MasterStation
@@ -449,6 +452,7 @@ class MasterSession(_Session):
                                      feedback_latency_s=1e-3, fade_after_s=fade_after_s, fade_s=fade_s)
         self.station.reset(0.0)
         self._mode_name = self.mode.value
+        self._linger = bool(linger)
         self._rearm_ticks = 0
         self._last_safety = -1
         self.safety: list[dict[str, Any]] = []
@@ -457,8 +461,8 @@ class MasterSession(_Session):
 
     @property
     def done(self) -> bool:
-        """The operator has finished (a simulated operator or a replay)."""
-        return self.station.done
+        """The operator has finished (a simulated operator or a replay), unless lingering."""
+        return not self._linger and self.station.done
 
     def request_rearm(self, ticks: int = 200) -> None:
         """Hold the REARM bit for ``ticks`` ticks (safe from a signal handler): the supervisor's re-arm request.
@@ -503,7 +507,7 @@ class MasterSession(_Session):
     def summary(self) -> dict[str, Any]:
         """The master's half of the run's JSON."""
         return {"safety": self.safety, "operator": self.operator, "mode": self._mode_name,
-                "predictor": self.predictor_name, "operator_done": self.done, "states_received": self.states}
+                "predictor": self.predictor_name, "operator_done": self.station.done, "states_received": self.states}
 
 
 def _operator_device(operator: str, mapping: Any, rng: np.random.Generator, max_duration_s: float) -> Any:

@@ -18,6 +18,7 @@ import json
 import os
 import signal
 import threading
+import time
 from collections.abc import Callable, Iterator
 from typing import Any
 
@@ -140,13 +141,15 @@ def run_session(
     -------
     dict
         The runtime's summary (``rate_hz``, ``lateness_us``, ``overruns``, ``link``, ``stage_us``, …),
-        ``duration_s``, and the session's summary (``safety``, …).
+        ``duration_s``, ``cpu_s`` and ``cpu_fraction`` (process CPU time over the wall time of the
+        run, handshake included), and the session's summary (``safety``, …).
     """
     runtime = Runtime(endpoint, session, config, injector=injector, idle=getattr(session, "idle", None))
     session.attach(runtime)
     if on_start is not None:
         on_start(runtime)
     rearm = getattr(session, "request_rearm", None)
+    cpu0, wall0 = time.process_time(), time.monotonic()
     try:
         with _signals(lambda: runtime.stop("signal"), rearm), _StatusThread(session, status_file, view):
             result = runtime.run()
@@ -154,5 +157,8 @@ def run_session(
         session.close()
         endpoint.close()
     result["duration_s"] = result["ticks"] * config.period_s
+    wall = time.monotonic() - wall0
+    result["cpu_s"] = time.process_time() - cpu0
+    result["cpu_fraction"] = result["cpu_s"] / wall if wall > 0 else None  # of one core, handshake included
     result.update(session.summary())
     return result
