@@ -25,8 +25,10 @@ kind (writer method)  topic (``p`` = process)  schema
 
 Every topic but ``/tf`` carries the process name, so the two logs of one
 session can be opened together in Foxglove (it merges files) without their
-link or loop statistics landing on one topic.  Lengths are millimetres in the
-telesurg schemas and metres in Foxglove's (converted on write and on read).
+link or loop statistics landing on one topic.  :meth:`SessionLog.publish`
+adds a topic of the caller's (the slave's ``/robot_description``).  Lengths
+are millimetres in the telesurg schemas and metres in Foxglove's (converted
+on write and on read).
 
 Durability
 ----------
@@ -55,6 +57,7 @@ import os
 import stat
 import struct
 import threading
+import weakref
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from functools import cached_property
@@ -273,6 +276,14 @@ def _encode(obj: Any) -> str:
         return _ENCODER.encode(_finite(obj))
 
 
+def _schema_bytes(schema: Mapping[str, Any]) -> bytes:
+    """A JSON Schema as the bytes stored in the file (compact JSON)."""
+    try:
+        return json.dumps(dict(schema), separators=(",", ":"), allow_nan=False).encode()
+    except (TypeError, ValueError) as exc:
+        raise ConfigError(f"schema must be JSON-serialisable: {exc}") from None
+
+
 def _time(t_ns: int) -> dict[str, int]:
     sec, nsec = divmod(int(t_ns), _NS)
     return {"sec": sec, "nsec": nsec}
@@ -383,6 +394,26 @@ class _Fsyncer:
         self._thread.join()
 
 
+def _latch_listener(log: SessionLog) -> Any:
+    """A Foxglove ``ServerListener`` that re-sends a latched topic's last message when a client subscribes.
+
+    Foxglove's WebSocket protocol has no latched topics: a client that
+    subscribes after a once-only message (a robot description) would never
+    get it.  Holds the log weakly (the log holds the server).
+    """
+    from foxglove.websocket import ServerListener
+
+    ref = weakref.ref(log)
+
+    class _Latch(ServerListener):
+        def on_subscribe(self, client: Any, channel: Any) -> None:
+            target = ref()
+            if target is not None:
+                target._resend_latched(channel.topic)
+
+    return _Latch()
+
+
 class SessionLog:
     """Record one process's session in an MCAP file (module docstring: topics, schemas, durability).
 
@@ -409,7 +440,8 @@ class SessionLog:
         the new one has its header: it is never written over in place.
     live : bool, default False
         Also serve every channel live to Foxglove over a WebSocket
-        (``foxglove-sdk``'s server); see :attr:`live_port`.
+        (``foxglove-sdk``'s server; :meth:`publish` ``latch=True`` re-sends a
+        topic's last message to a client that subscribes later); see :attr:`live_port`.
     live_host : str, default "127.0.0.1"
     live_port : int, default 8765
         0 picks a free port.
@@ -477,7 +509,11 @@ class SessionLog:
         self._flushes = 0
         self._modes: dict[str, str] = {}  # mode / frame name -> its JSON string
         self._joint_names: dict[tuple[str, ...], list[str]] = {}
+        # Topics added by publish(): topic -> (index in _channels / _live, schema name, schema JSON).
+        self._extra: dict[str, tuple[int, str, bytes]] = {}
+        self._latched: dict[str, tuple[int, bytes]] = {}  # topic -> (index, last message) to re-send live
         self._server: Any = None
+        self._context: Any = None
         self._live: list[Any] | None = None
         if live:
             self._start_live(topics, live_host, live_port)
@@ -556,6 +592,7 @@ class SessionLog:
         if isinstance(port, bool) or not isinstance(port, int) or not 0 <= port <= 65535:
             raise ConfigError(f"live_port must be an integer in 0-65535, found {port!r}")
         context = foxglove.Context()
+        self._context = context
         self._live = [
             foxglove.Channel(topic, message_encoding="json", context=context,
                              schema=foxglove.Schema(name=schema, encoding="jsonschema",
@@ -563,7 +600,14 @@ class SessionLog:
             for topic, schema in topics.values()
         ]
         self._server = foxglove.start_server(name=f"telesurg {self.process}", host=host, port=port,
-                                             context=context)
+                                             context=context, server_listener=_latch_listener(self))
+
+    def _resend_latched(self, topic: str) -> None:
+        """Send a latched topic's last message again (to the client that just subscribed, and the others)."""
+        entry = self._latched.get(topic)
+        live = self._live
+        if entry is not None and live is not None:
+            live[entry[0]].log(entry[1], log_time=self.clock.now_ns())
 
     def _stop_live(self) -> None:
         if self._server is not None:
@@ -882,6 +926,79 @@ class SessionLog:
             raise ConfigError(f"log level must be one of {', '.join(LOG_LEVELS)} or 0-5, found {level!r}")
         self._put(_LOG, t_ns, _encode({"timestamp": _time(t_ns), "level": number, "message": str(message),
                                      "name": self.process, "file": "", "line": 0}))
+
+    def publish(self, t_ns: int, topic: str, schema_name: str, schema: Mapping[str, Any],
+                message: Mapping[str, Any], *, latch: bool = False) -> None:
+        """Log a message on a topic of the caller's (a JSON channel registered on its first message).
+
+        For what the fixed writers do not cover, e.g. the robot description
+        Foxglove's 3D panel reads from ``/robot_description``
+        (:func:`telesurg.teleop._foxglove.publish_robot_description`).  Not
+        meant for the 1 kHz loop: the message is a dict encoded with ``json``.
+
+        Parameters
+        ----------
+        t_ns : int
+            Sample time, ns (the message's ``publish_time``).
+        topic : str
+            Must not be one of the log's own topics (:attr:`topics`).
+        schema_name : str
+            Schema name, e.g. ``"std_msgs/String"``; every message of a topic has the same schema.
+        schema : mapping
+            JSON Schema of the messages.
+        message : mapping
+            The message (non-finite numbers become ``null``).
+        latch : bool, default False
+            Live only: send the topic's last message again to each Foxglove
+            client that subscribes later (as a ROS latched topic does).
+
+        Raises
+        ------
+        ConfigError
+            If ``topic`` is one of the log's own, the schema differs from the
+            topic's first one, or an argument has the wrong type.
+        ValueError
+            If the log is closed.
+        """
+        if not isinstance(topic, str) or not topic:
+            raise ConfigError(f"topic must be a non-empty string, found {topic!r}")
+        if not isinstance(message, Mapping):
+            raise ConfigError(f"message must be a mapping (a JSON object), found {type(message).__name__}")
+        entry = self._extra.get(topic)
+        if entry is None:
+            entry = self._add_channel(topic, schema_name, schema)
+        elif (entry[1], entry[2]) != (schema_name, _schema_bytes(schema)):
+            raise ConfigError(f"topic {topic}: schema {schema_name!r} differs from the one of its first message "
+                              f"({entry[1]!r})")
+        text = _encode(dict(message))
+        if latch:  # before sending: a client subscribing meanwhile gets it twice rather than never
+            self._latched[topic] = (entry[0], text.encode())
+        self._put(entry[0], t_ns, text)
+
+    def _add_channel(self, topic: str, schema_name: str, schema: Mapping[str, Any]) -> tuple[int, str, bytes]:
+        if not isinstance(schema_name, str) or not schema_name:
+            raise ConfigError(f"schema_name must be a non-empty string, found {schema_name!r}")
+        if not isinstance(schema, Mapping):
+            raise ConfigError(f"schema must be a mapping (a JSON Schema), found {type(schema).__name__}")
+        if topic in self.topics.values():
+            raise ConfigError(f"topic {topic} is one of the log's own ({', '.join(self.topics.values())})")
+        data = _schema_bytes(schema)
+        with self._lock:
+            if self._closed:
+                raise ValueError(f"write to a closed SessionLog ({self.path})")
+            entry = self._extra.get(topic)
+            if entry is not None:  # another thread registered it meanwhile
+                return entry
+            schema_id = self._writer.register_schema(schema_name, "jsonschema", data)
+            self._channels.append(self._writer.register_channel(topic, "json", schema_id, {}))
+            if self._live is not None:  # same index in both lists
+                import foxglove
+
+                self._live.append(foxglove.Channel(topic, message_encoding="json", context=self._context,
+                                                   schema=foxglove.Schema(name=schema_name, encoding="jsonschema",
+                                                                          data=data)))
+            entry = self._extra[topic] = (len(self._channels) - 1, schema_name, data)
+        return entry
 
 
 # ---------------------------------------------------------------------------
