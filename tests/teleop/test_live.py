@@ -66,7 +66,8 @@ def test_a_session_pair_follows_and_its_logs_compare(model, tmp_path: Path) -> N
     slave.close()
     s = read_session(tmp_path / "slave.mcap")
     assert s.complete and len(s.of("command")) == 3000 and len(s.of("wrench")) == 3000
-    assert len(s.of("joints")) == 300  # every 10th tick
+    assert len(s.of("joints")) == 150  # every 20th tick
+    assert len(s.of("frame_transforms")) == 150 and s.get("/robot_description") is not None
     m = read_session(tmp_path / "master.mcap")
     assert len(m.of("command")) == 3000 and len(m.of("rendered_force")) == 3000
     cmp = compare_sessions(tmp_path / "master.mcap", tmp_path / "slave.mcap")

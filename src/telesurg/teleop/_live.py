@@ -187,6 +187,11 @@ class _Session:
     @log.setter
     def log(self, log: SessionLog | None) -> None:
         self._deferred = None if log is None else DeferredLog(log, self.clock)
+        if log is not None:
+            self._on_log(log)
+
+    def _on_log(self, log: SessionLog) -> None:
+        """Called once when the session gets its log (before the first tick)."""
 
     def idle(self, until_ns: int) -> None:
         """The runtime's idle hook: write queued log messages until ``until_ns``."""
@@ -271,15 +276,16 @@ class SlaveSession(_Session):
     log : SessionLog, optional
     clock : Clock, default MonotonicClock()
         The log's time base.
-    joints_every, stats_every : int, default 10, 1000
-        Ticks between joint-state / ``/tf`` messages and between link / loop snapshots.
+    joints_every, stats_every : int, default 20, 1000
+        Ticks between joint-state and ``/tf`` messages (50 Hz: the arm's links in Foxglove's 3D
+        panel, :mod:`telesurg.teleop._foxglove`) and between link / loop snapshots.
     """
 
     role = "slave"
 
     def __init__(self, model: ExpertModel, rng: np.random.Generator, *, predictor: str = "ped",
                  supervisor: SupervisorParams | None = None, log: SessionLog | None = None,
-                 clock: Clock | None = None, joints_every: int = 10, stats_every: int = 1000) -> None:
+                 clock: Clock | None = None, joints_every: int = 20, stats_every: int = 1000) -> None:
         from telesurg.kinematics import (
             SLAVE_READY_Q,
             DampedLeastSquaresIK,
@@ -294,11 +300,15 @@ class SlaveSession(_Session):
 
         if not isinstance(rng, np.random.Generator):
             raise ConfigError(f"rng must be a numpy.random.Generator, found {type(rng).__name__}")
-        super().__init__(log, clock, stats_every)
-        self.predictor_name = predictor
+        from telesurg.teleop._foxglove import ArmFrames
+
         robot = load_slave()
         self.robot = robot
         mapping = MasterSlaveMapping()
+        self._mapping = mapping
+        self._frames = ArmFrames(robot, mapping)
+        super().__init__(log, clock, stats_every)
+        self.predictor_name = predictor
         weights = mapping_secondary_weights(robot)
         ik = DampedLeastSquaresIK(robot, rest_q=SLAVE_READY_Q, secondary_weights=weights)
         start_ik = DampedLeastSquaresIK(robot, rest_q=SLAVE_READY_Q, secondary_weights=weights, max_iterations=200)
@@ -318,6 +328,11 @@ class SlaveSession(_Session):
         self.peak_force_N = 0.0
         self.ticks = 0
         self.predicted_ticks = 0
+
+    def _on_log(self, log: SessionLog) -> None:
+        from telesurg.teleop._foxglove import publish_robot_description
+
+        publish_robot_description(log, self.robot, self._mapping)  # the arm in Foxglove's 3D panel
 
     @property
     def done(self) -> bool:
@@ -368,7 +383,9 @@ class SlaveSession(_Session):
             if predicted:
                 put(log.prediction, t_ns, "position", station.followed_mm, self.predictor.cov.tolist())
             if self._joints():
-                put(log.joints, t_ns, self._joint_names, self.arm.measured_js().tolist())
+                q = self.arm.measured_js().tolist()
+                put(log.joints, t_ns, self._joint_names, q)
+                put(self._frames.write, log, t_ns, q)
         if self._stats():
             self._snapshots(t_ns or self.clock.now_ns(), t_s, {
                 "safety": _STATE_NAMES.get(int(safety), str(safety)), "depth_mm": d, "force_N": f,
