@@ -521,6 +521,15 @@ class MasterSession(_Session):
                 "feedback_gain": self.station.feedback_gain, "done": self.done})
         return cmd
 
+    def close(self) -> None:
+        """Close the log and a real device (a Phantom's forces go to zero)."""
+        try:
+            super().close()
+        finally:
+            close = getattr(self.device, "close", None)
+            if callable(close):
+                close()
+
     def summary(self) -> dict[str, Any]:
         """The master's half of the run's JSON."""
         return {"safety": self.safety, "operator": self.operator, "mode": self._mode_name,
