@@ -52,8 +52,8 @@ would let the arm follow a prediction past its horizon.
 
 The master's link fade starts on the first tick more than ``fade_after_s``
 (30 ms) after the last state and reaches zero ``fade_s`` (15 ms) later: zero
-force 46 ms after the last state (the 15 float decrements of the gain leave
-2e-16, the 16th gives 0); the last state left the slave before the kill, so
+force 45 ms after the last state (the rounding residue of the 15th decrement
+is snapped to zero); the last state left the slave before the kill, so
 the force must be zero (below :data:`ZERO_FORCE_N`) within
 :data:`ZERO_FORCE_MS` (50 ms) of the kill.  The killed slave's log loses at
 most ``LIVE_FLUSH_S`` (90 ms) of unflushed chunk plus the deferred writer's

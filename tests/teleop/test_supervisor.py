@@ -591,16 +591,16 @@ def test_rearm_at_exactly_rearm_fresh_s() -> None:
 def test_a_gap_restarts_the_fresh_streak() -> None:
     rig = _faulted()
     rig.hold_still(150)
-    rig.silent(2)  # a gap of 3 ms >= fresh_s
+    rig.silent(10)  # ten silent ticks: the last one sees a 10 ms gap >= rearm_gap_s
     rig.hold_still(50)
     out = rig.tick(rig.tip.copy(), rearm=True)
     assert out.state is S.FAULT and rig.sup.rearm_refusals["link not fresh"] == 1
 
 
-@pytest.mark.parametrize(("lost", "rearmed"), [(1, True), (2, False)])
-def test_one_lost_packet_keeps_the_streak_two_break_it(lost: int, rearmed: bool) -> None:
+@pytest.mark.parametrize(("lost", "rearmed"), [(1, True), (9, True), (10, False)])
+def test_gaps_under_rearm_gap_keep_the_streak_longer_ones_break_it(lost: int, rearmed: bool) -> None:
     rig = _faulted()
-    for _ in range(30):  # at the defaults one lost packet leaves the link FRESH; two make it stale
+    for _ in range(30):  # at the defaults (rearm_gap_s 10 ms) nine lost ticks keep the streak, ten break it
         rig.hold_still(3)
         rig.silent(lost)
     rig.hold_still(3)

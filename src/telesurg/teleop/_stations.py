@@ -331,7 +331,9 @@ class MasterStation:
         lost = not t_fresh == t_fresh or t_s - t_fresh > self.fade_after_s  # type: ignore[operator]
         g = self.feedback_gain
         step = self.dt_s / self.fade_s
-        g = max(0.0, g - step) if lost else min(1.0, g + step)
+        g = g - step if lost else min(1.0, g + step)
+        if g < 0.5 * step:  # snap the rounding residue of the last step to an exact zero
+            g = 0.0
         self.feedback_gain = g
         if g < 1.0:
             self._force *= g

@@ -128,8 +128,9 @@ first, so a re-arm is always a new, explicit request), and only if
 
 * the link has been fresh for at least ``rearm_fresh_s``: measured from the
   first accepted command after the last tick that saw its latest command
-  ``fresh_s`` old or more (the ticks the ladder calls stale; one lost packet
-  at the defaults does not break the streak, two do);
+  ``rearm_gap_s`` old or more (10 ms at the defaults: up to nine lost ticks in
+  a row, a scheduler stall or commands paced below 1 kHz do not break the
+  streak; a gap of ten ticks does);
 * no ESTOP is asserted and no limit is violated (the depth here without the
   margin: it must be within the wall);
 * the (clamped) command is within ``rearm_tolerance_mm`` of the measured tip.
@@ -271,6 +272,13 @@ class SupervisorParams:
         Engage (IDLE) and re-arm (FAULT) only if the command is this close to the tip.
     rearm_fresh_s : float, default 0.1
         Re-arm only after the link has been fresh for this long.
+    rearm_gap_s : float, default 0.010
+        The longest gap between accepted commands that still counts as a fresh
+        link for a re-arm (``fresh_s <= rearm_gap_s <= hold_after_s``).  10 ms:
+        a live link on a shared machine has scheduler stalls of a few ms and,
+        after an outage, a rate controller that paces the commands below 1 kHz
+        for a while; both are bridged by the prediction and must not make a
+        re-arm a gamble, while a real drop-out (50 ms: HOLD) still breaks the streak.
 
     Raises
     ------
@@ -293,12 +301,13 @@ class SupervisorParams:
     resume_tolerance_mm: float = 2.0
     rearm_tolerance_mm: float = 2.0
     rearm_fresh_s: float = 0.1
+    rearm_gap_s: float = 0.010
 
     def __post_init__(self) -> None:
         for name in (
             "fresh_s", "hold_after_s", "retract_after_s", "retract_speed_mm_per_s", "retract_to_depth_mm",
             "depth_limit_mm", "depth_margin_mm", "force_limit_N", "max_speed_mm_per_s",
-            "resume_tolerance_mm", "rearm_tolerance_mm", "rearm_fresh_s",
+            "resume_tolerance_mm", "rearm_tolerance_mm", "rearm_fresh_s", "rearm_gap_s",
         ):  # fmt: skip
             object.__setattr__(self, name, _finite(name, getattr(self, name)))
         lo = _vec3("workspace_min_mm", self.workspace_min_mm)
@@ -318,6 +327,11 @@ class SupervisorParams:
             raise ConfigError(
                 "timings must satisfy fresh_s < hold_after_s < retract_after_s, found "
                 f"{self.fresh_s!r}, {self.hold_after_s!r}, {self.retract_after_s!r}"
+            )
+        if not self.fresh_s <= self.rearm_gap_s <= self.hold_after_s:
+            raise ConfigError(
+                f"rearm_gap_s must lie in [fresh_s, hold_after_s] = [{self.fresh_s!r}, {self.hold_after_s!r}], "
+                f"found {self.rearm_gap_s!r}"
             )
         for i, axis in enumerate("xyz"):
             if not lo[i] < hi[i]:
@@ -382,7 +396,7 @@ class Supervisor:
     __slots__ = (
         "params", "state", "ticks", "transition_count", "rejected_commands", "rearm_refusals",
         "last_rearm_refusal", "clamped_commands", "prediction_fixes",
-        "_fresh_ns", "_hold_ns", "_retract_ns", "_rearm_fresh_ns", "_wall", "_fault_depth", "_force2", "_vmax",
+        "_fresh_ns", "_hold_ns", "_retract_ns", "_rearm_fresh_ns", "_rearm_gap_ns", "_wall", "_fault_depth", "_force2", "_vmax",
         "_vret", "_resume2", "_rearm2", "_lo", "_hi", "_box", "_buf", "_out", "_transitions", "_time_in_state",
         "_mode", "_t_prev_ns", "_dt_s", "_x", "_y", "_z", "_known", "_ox", "_oy", "_oz", "_goal_mm", "_stopped",
         "_have_cmd", "_rx", "_ry", "_rz", "_cx", "_cy", "_cz", "_t_cmd_ns", "_streak_ns", "_streak_broken",
@@ -400,6 +414,7 @@ class Supervisor:
         self._hold_ns = int(round(p.hold_after_s * 1e9))
         self._retract_ns = int(round(p.retract_after_s * 1e9))
         self._rearm_fresh_ns = int(round(p.rearm_fresh_s * 1e9))
+        self._rearm_gap_ns = int(round(p.rearm_gap_s * 1e9))
         self._wall = p.depth_limit_mm
         self._fault_depth = p.depth_limit_mm + p.depth_margin_mm
         self._force2 = p.force_limit_N * p.force_limit_N
@@ -583,8 +598,8 @@ class Supervisor:
                     self.clamped_commands += 1
             else:
                 self.rejected_commands[why] += 1
-        if not new and have_cmd and t_ns - self._t_cmd_ns >= self._fresh_ns:
-            self._streak_broken = True  # a tick with a stale command ends the fresh streak
+        if not new and have_cmd and t_ns - self._t_cmd_ns >= self._rearm_gap_ns:
+            self._streak_broken = True  # a gap of rearm_gap_s without a command ends the fresh streak
         edge = False
         if new:
             edge = rearm and not self._rearm_prev
