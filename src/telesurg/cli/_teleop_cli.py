@@ -130,13 +130,24 @@ def _injector(rate: float, seed: int, stream: int) -> Any:
     return ValueErrorInjector(rate, np.random.default_rng([seed, stream])) if rate > 0 else None
 
 
+#: Keyword arguments of each ``--congestion`` controller in the live runtime.  All start at the loop's
+#: 1 kHz.  The delay-based one decreases on loss only above 50 % (GCC's 10 %, its default, would read the
+#: paper's 10 % random loss as congestion and pace the link down to its 100 Hz floor: measured here, the slave
+#: then predicted 80 % of its ticks); a queue still shows as delay first, which it backs off from.
+LIVE_CONTROLLERS: dict[str, dict[str, float]] = {
+    "delay": {"initial_rate_hz": 1000.0, "loss_threshold": 0.5},
+    "aimd": {"initial_rate_hz": 1000.0},
+    "fixed": {},
+}
+
+
 def _controller(name: str) -> Any:
-    """The rate controller ``--congestion`` names, starting at the loop's 1 kHz (it backs off on congestion)."""
+    """The rate controller ``--congestion`` names (:data:`LIVE_CONTROLLERS`)."""
     from telesurg.link import make_rate_controller
 
-    if name not in ("delay", "aimd", "fixed"):
+    if name not in LIVE_CONTROLLERS:
         raise ConfigError(f"--congestion: expected delay, aimd or fixed, found {name!r}")
-    return make_rate_controller(name, **({} if name == "fixed" else {"initial_rate_hz": 1000.0}))
+    return make_rate_controller(name, **LIVE_CONTROLLERS[name])
 
 
 def _view(as_json: bool, view: bool | None) -> Any:

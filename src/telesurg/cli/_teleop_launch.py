@@ -62,9 +62,12 @@ class Child:
         self.ready = out / f".{name}.ready"
         self.status = out / f".{name}.status"
         self.stderr_path = out / f"{name}.stderr"
+        self.stdout_path = out / f".{name}.json"
         self._stderr: IO[bytes] = open(self.stderr_path, "wb")  # noqa: SIM115 - closed in wait()
+        # stdout to a file, not a pipe: a pipe nobody reads while the child runs would block its JSON at exit
+        self._stdout: IO[bytes] = open(self.stdout_path, "wb")  # noqa: SIM115 - closed in wait()
         cmd = [sys.executable, "-m", "telesurg", *args, "--ready-file", str(self.ready), "--json"]
-        self.proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=self._stderr, stdin=subprocess.DEVNULL)
+        self.proc = subprocess.Popen(cmd, stdout=self._stdout, stderr=self._stderr, stdin=subprocess.DEVNULL)
         self.result: dict[str, Any] | None = None
 
     def wait_ready(self, timeout_s: float) -> str:
@@ -97,11 +100,13 @@ class Child:
     def wait(self, timeout_s: float | None) -> dict[str, Any] | None:
         """Wait for the child (SIGKILL after ``timeout_s``); its JSON object, or None if it printed none."""
         try:
-            stdout, _ = self.proc.communicate(timeout=timeout_s)
+            self.proc.wait(timeout=timeout_s)
         except subprocess.TimeoutExpired:
             self.proc.kill()
-            stdout, _ = self.proc.communicate()
+            self.proc.wait()
         self._stderr.close()
+        self._stdout.close()
+        stdout = self.stdout_path.read_bytes()
         for line in reversed(stdout.decode(errors="replace").splitlines()):
             with contextlib.suppress(json.JSONDecodeError):
                 obj = json.loads(line)

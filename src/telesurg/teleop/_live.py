@@ -70,6 +70,7 @@ OPERATORS = ("novice", "expert")
 _REARM = int(Button.REARM)
 _IN_CAVITY = int(Status.IN_CAVITY)
 _STATE_NAMES = {int(s): s.name for s in SafetyState}
+_FRESH, _PREDICTING = int(SafetyState.FRESH), int(SafetyState.PREDICTING)
 
 
 def live_predictor(kind: str, name: str, model: ExpertModel) -> Predictor:
@@ -473,6 +474,7 @@ class MasterSession(_Session):
         self._rearm_ticks = 0
         self._last_safety = -1
         self.safety: list[dict[str, Any]] = []
+        self.predicting_episodes = 0
         self.ticks = 0
         self.states = 0
 
@@ -502,10 +504,7 @@ class MasterSession(_Session):
             self.states += 1
             s = int(received.safety_state)
             if s != self._last_safety:
-                if self._last_safety >= 0 or s != int(SafetyState.IDLE):
-                    self.safety.append({"t_s": t_s, "from": _STATE_NAMES.get(self._last_safety, "NONE"),
-                                        "to": _STATE_NAMES.get(s, str(s)), "reason": "reported by the slave"})
-                self._last_safety = s
+                self._seen_safety(t_s, s)
             if dl is not None:
                 dl.put(dl.log.wrench, t_ns, received[0:3], received[3:6], received.depth_mm)
         if dl is not None:
@@ -521,6 +520,17 @@ class MasterSession(_Session):
                 "feedback_gain": self.station.feedback_gain, "done": self.done})
         return cmd
 
+    def _seen_safety(self, t_s: float, s: int) -> None:
+        """A change of the slave's reported state: listed, but the FRESH ⇄ PREDICTING flicker only counted."""
+        last, self._last_safety = self._last_safety, s
+        if {last, s} == {_FRESH, _PREDICTING}:
+            if s == _PREDICTING:
+                self.predicting_episodes += 1
+            return
+        if last >= 0 or s != int(SafetyState.IDLE):
+            self.safety.append({"t_s": t_s, "from": _STATE_NAMES.get(last, "NONE"), "to": _STATE_NAMES.get(s, str(s)),
+                                "reason": "reported by the slave"})
+
     def close(self) -> None:
         """Close the log and a real device (a Phantom's forces go to zero)."""
         try:
@@ -532,7 +542,8 @@ class MasterSession(_Session):
 
     def summary(self) -> dict[str, Any]:
         """The master's half of the run's JSON."""
-        return {"safety": self.safety, "operator": self.operator, "mode": self._mode_name,
+        return {"safety": self.safety, "predicting": {"episodes": self.predicting_episodes},
+                "operator": self.operator, "mode": self._mode_name,
                 "predictor": self.predictor_name, "operator_done": self.station.done, "states_received": self.states}
 
 
