@@ -54,7 +54,8 @@ def test_the_slave_waits_for_a_command_then_engages_without_a_jump(model) -> Non
     state = slave.tick(0.0, cmd)
     assert slave.engaged and state is not None
     tr = slave.supervisor.transitions
-    assert [(t.from_state, t.to_state, t.reason) for t in tr] == [(SafetyState.IDLE, SafetyState.FRESH, "first command")]
+    assert [(t.from_state, t.to_state, t.reason) for t in tr] == [
+        (SafetyState.IDLE, SafetyState.FRESH, "first command")]
     # engaged on the joints that put the tool on the command: the tip is where the master says
     assert np.hypot(state.x_mm - cmd.x_mm, state.y_mm - cmd.y_mm) < 0.05 and abs(state.depth_mm - cmd.z_mm) < 0.05
 

@@ -159,6 +159,17 @@ def _view(as_json: bool, view: bool | None) -> Any:
     return StatusLine(_err)
 
 
+def _run(session: Any, endpoint: Any, config: Any, injector: Any, status_file: Path | None, log: Path | None,
+         as_json: bool, view: bool | None) -> None:
+    """Run the session until it ends and print its JSON object (or a summary on stderr)."""
+    from telesurg.teleop._process import run_session
+
+    result = run_session(session, endpoint, config, injector=injector, status_file=status_file,
+                         view=_view(as_json, view))
+    result["log"] = None if log is None else str(log)
+    emit(result, as_json, lambda: _human(result))
+
+
 def _human(result: dict[str, Any]) -> None:
     late = result.get("lateness_us") or {}
     p99 = late.get("p99")
@@ -196,7 +207,7 @@ def slave(
     from telesurg.link import Endpoint, load_keyfile
     from telesurg.teleop import RuntimeConfig
     from telesurg.teleop._live import SlaveSession
-    from telesurg.teleop._process import format_address, run_session, write_ready_file
+    from telesurg.teleop._process import format_address, write_ready_file
 
     address = _host_port("--listen", listen, allow_zero=True)
     config = RuntimeConfig(duration_s=_duration(duration_s), handshake_timeout_s=_positive("--wait-s", wait_s),
@@ -212,10 +223,7 @@ def slave(
     write_ready_file(ready_file, endpoint.local_address)
     if not as_json:
         _err.print(f"slave: listening on {format_address(endpoint.local_address)}", markup=False, highlight=False)
-    result = run_session(session, endpoint, config, injector=injector, status_file=status_file,
-                         view=_view(as_json, view))
-    result["log"] = None if log is None else str(log)
-    emit(result, as_json, lambda: _human(result))
+    _run(session, endpoint, config, injector, status_file, log, as_json, view)
 
 
 def _positive(flag: str, value: float) -> float:
@@ -255,7 +263,7 @@ def master(
     from telesurg.link import Endpoint, load_keyfile
     from telesurg.teleop import RuntimeConfig
     from telesurg.teleop._live import MasterSession
-    from telesurg.teleop._process import run_session, write_ready_file
+    from telesurg.teleop._process import write_ready_file
 
     peer = _host_port("--connect", connect, allow_zero=False)
     config = RuntimeConfig(duration_s=_duration(duration_s), realtime=realtime, cpu=cpu)
@@ -282,10 +290,7 @@ def master(
     bind = ("::1" if loopback else "::", 0) if ":" in peer[0] else ("127.0.0.1" if loopback else "0.0.0.0", 0)
     endpoint = Endpoint.open(bind, role="master", psk=psk, peer=peer, controller=controller)
     write_ready_file(ready_file, endpoint.local_address)
-    result = run_session(session, endpoint, config, injector=injector, status_file=status_file,
-                         view=_view(as_json, view))
-    result["log"] = None if log is None else str(log)
-    emit(result, as_json, lambda: _human(result))
+    _run(session, endpoint, config, injector, status_file, log, as_json, view)
 
 
 def _resolve(address: tuple[str, int]) -> tuple[str, int]:

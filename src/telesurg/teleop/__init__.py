@@ -26,6 +26,7 @@ the same stations in one process:
 from ._closed_loop import TRACE_COLUMNS, ClosedLoop, ClosedLoopConfig, TrialResult
 from ._default_model import default_model_path, load_default_model
 from ._devices import MasterDevice, ReplayMaster, SeesTheSite, SimulatedMaster, SimulatedSlave, SlaveDevice
+from ._live import LIVE_PREDICTORS, MasterSession, SlaveSession, live_predictor
 from ._log import (
     FrameTransform,
     SessionLog,
@@ -38,7 +39,6 @@ from ._log import (
     summarize,
 )
 from ._operator import Teleoperator, TeleoperatorCommand, TeleoperatorParams, sample_teleoperator
-from ._live import LIVE_PREDICTORS, MasterSession, SlaveSession, live_predictor
 from ._phantom import PhantomMaster
 from ._runtime import LinkedStation, Runtime, RuntimeConfig, ValueErrorInjector
 from ._scheduler import Scheduler, Tick

@@ -446,7 +446,8 @@ class MasterSession(_Session):
     def __init__(self, model: ExpertModel, rng: np.random.Generator, *, mode: str = "PEDA",
                  predictor: str = "ped", operator: str = "novice", device: Any = None,
                  max_duration_s: float = 60.0, fade_after_s: float = 0.030, fade_s: float = 0.015,
-                 linger: bool = False, log: SessionLog | None = None, clock: Clock | None = None, stats_every: int = 1000) -> None:
+                 linger: bool = False, log: SessionLog | None = None, clock: Clock | None = None,
+                 stats_every: int = 1000) -> None:
         from telesurg.haptics import FeedbackMode, HapticRenderer, PEDAssistance
         from telesurg.kinematics import MasterSlaveMapping
         from telesurg.teleop._stations import MasterStation

@@ -53,6 +53,14 @@ def _replace_text(path: str | os.PathLike[str], text: str) -> None:
     os.replace(tmp, path)
 
 
+def _handler(fn: Callable[[], None]) -> Callable[[int, Any], None]:
+    """A signal handler that calls ``fn()``."""
+    def handle(_signum: int, _frame: Any) -> None:
+        fn()
+
+    return handle
+
+
 @contextlib.contextmanager
 def _signals(stop: Callable[[], None], rearm: Callable[[], None] | None) -> Iterator[None]:
     """SIGINT and SIGTERM call ``stop``, SIGUSR1 ``rearm``; the old handlers come back after (main thread only)."""
@@ -62,7 +70,7 @@ def _signals(stop: Callable[[], None], rearm: Callable[[], None] | None) -> Iter
         if rearm is not None and hasattr(signal, "SIGUSR1"):
             wanted.append((signal.SIGUSR1, rearm))
         for sig, fn in wanted:
-            previous[sig] = signal.signal(sig, lambda _n, _f, fn=fn: fn())
+            previous[sig] = signal.signal(sig, _handler(fn))
     try:
         yield
     finally:
