@@ -49,3 +49,35 @@ def test_one_lossy_trial_completes_with_ped_filling_the_gaps(tmp_path: Path) -> 
     s = summarize(logs["slave.mcap"])
     assert s["complete"] and s["max_depth_mm"] == pytest.approx(r["max_depth_mm"], abs=1e-3)
     assert read_session(logs["master.mcap"]).complete
+
+
+def test_ctrl_c_stops_every_process_cleanly_and_keeps_the_logs(tmp_path: Path) -> None:
+    import signal
+    import time
+
+    out = tmp_path / "run"
+    proc = subprocess.Popen([sys.executable, "-m", "telesurg", "teleop", "--operator", "expert", "--out", str(out),
+                             "--json"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        status = out / ".slave.status"
+        t_end = time.monotonic() + 120.0
+        while time.monotonic() < t_end:  # wait until the slave is engaged and ticking
+            if status.is_file() and '"safety": "FRESH"' in status.read_text(errors="replace"):
+                break
+            assert proc.poll() is None, proc.communicate()[1]
+            time.sleep(0.1)
+        else:
+            pytest.fail("the slave never engaged")
+        proc.send_signal(signal.SIGINT)
+        stdout, stderr = proc.communicate(timeout=30)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.communicate()
+    assert proc.returncode == 0, stderr
+    r = json.loads(stdout)
+    assert r["interrupted"] is True and r["exit_status"] == {"slave": 0, "netem": 0, "master": 0}
+    assert r["stopped_by"]["master"] == "signal"
+    assert r["stopped_by"]["slave"] in ("peer said BYE", "signal")
+    for p in r["logs"]:
+        assert read_session(p).complete
