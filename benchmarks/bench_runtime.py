@@ -15,7 +15,10 @@ each stage (poll, station, send; p50/p99) — and the ratios of the full
 runtime's lateness and overrun rate to the baseline's.  Targets (issue 10):
 >= 999 Hz, p99 lateness <= 100 µs, overruns <= 0.05 %, slave tick <= 250 µs p99.
 
-Run: ``python benchmarks/bench_runtime.py [--duration-s 60] [--out docs/figures/runtime.json]``.
+With ``--realtime`` the full runtime runs a second time with SCHED_FIFO and
+the two loops pinned to CPUs 1 and 0 (``telesurg teleop --realtime``).
+
+Run: ``python benchmarks/bench_runtime.py [--duration-s 60] [--realtime] [--out docs/figures/runtime.json]``.
 """
 
 from __future__ import annotations
@@ -51,10 +54,11 @@ def _loop_alone(duration_s: float) -> dict[str, Any]:
     return json.loads(out.stdout)
 
 
-def _full(duration_s: float) -> dict[str, Any]:
+def _full(duration_s: float, realtime: bool) -> dict[str, Any]:
     with tempfile.TemporaryDirectory(prefix="telesurg-bench-") as tmp:
         out = subprocess.run([sys.executable, "-m", "telesurg", "teleop", "--no-netem", "--operator", "expert",
-                              "--duration-s", str(duration_s), "--linger", "--out", str(Path(tmp) / "run"), "--json"],
+                              "--duration-s", str(duration_s), "--linger", "--out", str(Path(tmp) / "run"), "--json",
+                              *(["--realtime"] if realtime else [])],
                              capture_output=True, text=True, check=True, timeout=duration_s + 300)
         return json.loads(out.stdout)
 
@@ -67,17 +71,21 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--duration-s", type=float, default=60.0)
     ap.add_argument("--out", type=Path, default=None, help="Also write the figures as JSON here.")
+    ap.add_argument("--realtime", action="store_true", help="Also run the full runtime with --realtime "
+                                                              "(SCHED_FIFO, pinned).")
     args = ap.parse_args()
     t0 = time.time()
     base = _loop_alone(args.duration_s)
-    full = _full(args.duration_s)
+    runs = {"": _full(args.duration_s, False)}
+    if args.realtime:
+        runs[" (realtime)"] = _full(args.duration_s, True)
     rows = {"loop alone (baseline)": {"rate_hz": base["rate_hz"], "lateness_us": base["lateness_us"],
                                       "overruns_per_10k": _per_10k(base["overruns"], base["ticks"]),
                                       "skipped": base["skipped"], "cpu_fraction": base["cpu_fraction"],
                                       "stage_us": None}}
-    for p in ("master", "slave"):
+    for p, (suffix, full) in ((p, r) for r in runs.items() for p in ("master", "slave")):
         ticks = round(full["rate_hz"][p] * full["duration_s"]) if full["duration_s"] else 0
-        rows[p] = {"rate_hz": full["rate_hz"][p], "lateness_us": full["lateness_us"][p],
+        rows[p + suffix] = {"rate_hz": full["rate_hz"][p], "lateness_us": full["lateness_us"][p],
                    "overruns_per_10k": _per_10k(full["overruns"][p], ticks), "skipped": full["skipped"][p],
                    "cpu_fraction": full["cpu_fraction"][p], "stage_us": full["stage_us"][p]}
     print(f"{'':24s} {'rate Hz':>8s} {'p50 us':>8s} {'p99 us':>8s} {'max us':>9s} {'>1ms/10k':>9s} "
@@ -86,20 +94,24 @@ def main() -> None:
         late = r["lateness_us"]
         print(f"{name:24s} {r['rate_hz']:8.1f} {late['p50']:8.1f} {late['p99']:8.1f} {late['max']:9.0f} "
               f"{r['overruns_per_10k']:9.1f} {r['skipped']:8d} {r['cpu_fraction']:6.0%}")
-    for p in ("master", "slave"):
+    procs = [name for name in rows if name != "loop alone (baseline)"]
+    for p in procs:
         st = rows[p]["stage_us"]
         print(f"{p} tick stages (p50 / p99 us): " + ", ".join(
             f"{k} {v['p50']:.0f} / {v['p99']:.0f}" for k, v in st.items()))
     b = rows["loop alone (baseline)"]
-    for p in ("master", "slave"):
+    for p in procs:
         r = rows[p]
         print(f"{p} vs the loop alone: p99 lateness x{r['lateness_us']['p99'] / max(b['lateness_us']['p99'], 1e-9):.1f}"
               f", overruns x{r['overruns_per_10k'] / max(b['overruns_per_10k'], 1e-9):.1f}")
-    print(f"trial completed: {full['completed']}, tracking RMS {full['tracking_rms_mm']:.4f} mm, "
-          f"force RMS {full['force_rms_N']:.3f} N ({time.time() - t0:.0f} s)")
+    for suffix, full in runs.items():
+        print(f"trial{suffix} completed: {full['completed']}, tracking RMS {full['tracking_rms_mm']:.4f} mm, "
+              f"force RMS {full['force_rms_N']:.3f} N")
+    print(f"({time.time() - t0:.0f} s)")
     if args.out is not None:
         args.out.write_text(json.dumps({"duration_s": args.duration_s, "rows": rows,
-                                        "completed": full["completed"]}, indent=1) + "\n")
+                                        "completed": {k or "default": r["completed"] for k, r in runs.items()}},
+                                       indent=1) + "\n")
 
 
 if __name__ == "__main__":

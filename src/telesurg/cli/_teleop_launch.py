@@ -188,6 +188,8 @@ def teleop(
                                                               "ws://127.0.0.1:8765, master on 8766).")] = False,
     view: Annotated[bool | None, typer.Option("--view/--no-view", help="Live terminal view (default: on a "
                                                                        "terminal without --json).")] = None,
+    realtime: Annotated[bool, typer.Option("--realtime", help="SCHED_FIFO for slave and master, pinned to CPUs 1 "
+                                                              "and 0, where permitted.")] = False,
     as_json: JsonOpt = False,
 ) -> None:
     """Tele-operate once on loopback: slave, netem (loss, bursts, delay, outage) and master as processes, the
@@ -232,6 +234,8 @@ def teleop(
                 slave_args += ["--duration-s", str(duration_s + 30.0)]
             if foxglove:
                 slave_args += ["--foxglove", "8765"]
+            if realtime:
+                slave_args += ["--realtime", "--cpu", "1"]
             slave = Child("slave", slave_args, out_dir)
             children.append(slave)
             target = slave.wait_ready(READY_TIMEOUT_S)
@@ -254,6 +258,8 @@ def teleop(
                 master_args += ["--linger"]
             if foxglove:
                 master_args += ["--foxglove", "8766"]
+            if realtime:
+                master_args += ["--realtime", "--cpu", "0"]
             master = Child("master", master_args, out_dir)
             children.append(master)
             _watch(master, [slave, master], _show(as_json, view))
