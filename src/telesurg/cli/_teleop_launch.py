@@ -228,14 +228,8 @@ def teleop(
         previous = {s: signal.signal(s, stop) for s in (signal.SIGINT, signal.SIGTERM)}
         results: dict[str, dict[str, Any] | None] = {}
         try:
-            slave_args = ["slave", "--listen", "127.0.0.1:0", *common, "--log", str(logs["slave"]),
-                          "--status-file", str(out_dir / ".slave.status")]
-            if duration_s is not None:
-                slave_args += ["--duration-s", str(duration_s + 30.0)]
-            if foxglove:
-                slave_args += ["--foxglove", "8765"]
-            if realtime:
-                slave_args += ["--realtime", "--cpu", "1"]
+            slave_args = ["slave", "--listen", "127.0.0.1:0", *common, *_live_args(
+                logs["slave"], out_dir, None if duration_s is None else duration_s + 30.0, foxglove, realtime)]
             slave = Child("slave", slave_args, out_dir)
             children.append(slave)
             target = slave.wait_ready(READY_TIMEOUT_S)
@@ -251,15 +245,8 @@ def teleop(
                 children.append(netem)
                 target = netem.wait_ready(READY_TIMEOUT_S)
             master_args = ["master", "--connect", target, *common, "--mode", mode, "--operator", operator,
-                           "--log", str(logs["master"]), "--status-file", str(out_dir / ".master.status")]
-            if duration_s is not None:
-                master_args += ["--duration-s", str(duration_s)]
-            if linger:
-                master_args += ["--linger"]
-            if foxglove:
-                master_args += ["--foxglove", "8766"]
-            if realtime:
-                master_args += ["--realtime", "--cpu", "0"]
+                           *_live_args(logs["master"], out_dir, duration_s, foxglove, realtime),
+                           *(["--linger"] if linger else [])]
             master = Child("master", master_args, out_dir)
             children.append(master)
             _watch(master, [slave, master], _show(as_json, view))
@@ -282,6 +269,24 @@ def teleop(
     result["exit_status"] = {c.name: c.proc.returncode for c in children}
     result["out"] = str(out_dir)
     emit(result, as_json, lambda: _human(result))
+
+
+#: Per process: its Foxglove port with ``--foxglove`` and its CPU with ``--realtime``.
+_LIVE_PLACES = {"slave": (8765, 1), "master": (8766, 0)}
+
+
+def _live_args(log: Path, out_dir: Path, duration_s: float | None, foxglove: bool, realtime: bool) -> list[str]:
+    """The log, status, duration, live-view and real-time flags of the process that writes ``log``."""
+    name = log.stem
+    port, cpu = _LIVE_PLACES[name]
+    args = ["--log", str(log), "--status-file", str(out_dir / f".{name}.status")]
+    if duration_s is not None:
+        args += ["--duration-s", str(duration_s)]
+    if foxglove:
+        args += ["--foxglove", str(port)]
+    if realtime:
+        args += ["--realtime", "--cpu", str(cpu)]
+    return args
 
 
 def _show(as_json: bool, view: bool | None) -> Any:
