@@ -54,13 +54,18 @@ READY_TIMEOUT_S = 120.0
 SLAVE_GRACE_S = 2.0
 
 
+def status_path(out: Path, name: str) -> Path:
+    """Where the child ``name`` writes its live status."""
+    return out / f".{name}.status"
+
+
 class Child:
     """One child process of the run: its command, its stderr file, its ready file, its JSON."""
 
     def __init__(self, name: str, args: list[str], out: Path) -> None:
         self.name = name
         self.ready = out / f".{name}.ready"
-        self.status = out / f".{name}.status"
+        self.status = status_path(out, name)
         self.stderr_path = out / f"{name}.stderr"
         self.stdout_path = out / f".{name}.json"
         self._stderr: IO[bytes] = open(self.stderr_path, "wb")  # noqa: SIM115 - closed in wait()
@@ -279,7 +284,7 @@ def _live_args(log: Path, out_dir: Path, duration_s: float | None, foxglove: boo
     """The log, status, duration, live-view and real-time flags of the process that writes ``log``."""
     name = log.stem
     port, cpu = _LIVE_PLACES[name]
-    args = ["--log", str(log), "--status-file", str(out_dir / f".{name}.status")]
+    args = ["--log", str(log), "--status-file", str(status_path(out_dir, name))]
     if duration_s is not None:
         args += ["--duration-s", str(duration_s)]
     if foxglove:

@@ -66,6 +66,7 @@ from numpy.typing import NDArray
 
 from telesurg.errors import ConfigError
 from telesurg.sim import LayeredTissue, PunctureEvent, TissueParams, sample_tissue
+from telesurg.teleop._devices import start_operator
 from telesurg.teleop._operator import Teleoperator, TeleoperatorParams
 
 if TYPE_CHECKING:  # heavy imports (numba, pinocchio, scipy) are deferred to first use
@@ -458,11 +459,8 @@ class ClosedLoop:
         elif not isinstance(tissue, TissueParams):
             raise ConfigError(f"tissue must be a TissueParams, found {type(tissue).__name__}")
         cfg = self.config
-        op = Teleoperator(participant, cfg.motion_scale)
         n_max = int(round(cfg.max_duration_s / cfg.dt_s))
-        start_tip = np.array([0.0, 0.0, op.start_z_mm])
-        h0 = self.hand_from_tip_mm(start_tip)
-        op.reset(rng, cfg.dt_s, n_max, (float(h0[0]), float(h0[1]), float(h0[2])))
+        op, h0 = start_operator(participant, self.mapping, rng, cfg.dt_s, n_max)
         wall = LayeredTissue(tissue)
         return self._loop(op, wall, mode, h0, n_max, step_times_ns)
 

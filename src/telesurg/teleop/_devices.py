@@ -42,7 +42,7 @@ from telesurg.sim import NANO25_FORCE_RESOLUTION_N, NANO25_TORQUE_RESOLUTION_NM,
 if TYPE_CHECKING:  # heavy imports (numba, pinocchio) are deferred to construction
     from telesurg.data import Demonstration
     from telesurg.kinematics import MasterSlaveMapping, RobotModel
-    from telesurg.teleop._operator import Teleoperator
+    from telesurg.teleop._operator import Teleoperator, TeleoperatorParams
 
 __all__ = [
     "MasterDevice",
@@ -134,6 +134,27 @@ def hand_from_tip_mm(mapping: MasterSlaveMapping, tip_in_port_mm: ArrayLike) -> 
     """
     ref_mm = 1e3 * np.asarray(mapping.reference_tip_in_port_m, dtype=np.float64)
     return (np.asarray(tip_in_port_mm, dtype=np.float64) - ref_mm) / mapping.motion_scale
+
+
+def start_operator(params: TeleoperatorParams, mapping: MasterSlaveMapping, rng: np.random.Generator, dt_s: float,
+                   n_steps: int) -> tuple[Teleoperator, NDArray[np.float64]]:
+    """A simulated operator for one trial, reset at the start of the task, and where its hand starts.
+
+    The hand starts where the trocar tip is at the operator's start height above the skin entry
+    point (port ``(0, 0, start_z_mm)``); the trial's draws (drift, tremor, phases) come from ``rng``.
+
+    Returns
+    -------
+    operator : Teleoperator
+    hand_mm : ndarray, shape (3,)
+        The hand's start (master mm, port axes), for :meth:`SimulatedMaster.reset`.
+    """
+    from telesurg.teleop._operator import Teleoperator
+
+    op = Teleoperator(params, mapping.motion_scale)
+    h0 = hand_from_tip_mm(mapping, np.array([0.0, 0.0, op.start_z_mm]))
+    op.reset(rng, dt_s, n_steps, (float(h0[0]), float(h0[1]), float(h0[2])))
+    return op, h0
 
 
 def _dt(dt_s: object) -> float:

@@ -53,6 +53,7 @@ import numpy as np
 from telesurg._clock import Clock, MonotonicClock
 from telesurg.errors import ConfigError
 from telesurg.link import Button, Command, SafetyState, State, Status
+from telesurg.teleop._supervisor import Transition
 
 if TYPE_CHECKING:
     from telesurg.model import ExpertModel
@@ -70,7 +71,6 @@ OPERATORS = ("novice", "expert")
 _REARM = int(Button.REARM)
 _IN_CAVITY = int(Status.IN_CAVITY)
 _STATE_NAMES = {int(s): s.name for s in SafetyState}
-_FRESH, _PREDICTING = int(SafetyState.FRESH), int(SafetyState.PREDICTING)
 
 
 def live_predictor(kind: str, name: str, model: ExpertModel) -> Predictor:
@@ -366,7 +366,7 @@ class SlaveSession(_Session):
             self.predicted_ticks += 1
         sup = self.supervisor
         dl = self._deferred
-        t_ns = self.clock.now_ns() if dl is not None or sup.transition_count != self._n_tr else 0
+        t_ns = self.clock.now_ns()
         if sup.transition_count != self._n_tr:
             new = sup.transitions[-(sup.transition_count - self._n_tr):]
             self._n_tr = sup.transition_count
@@ -388,7 +388,7 @@ class SlaveSession(_Session):
                 put(log.joints, t_ns, self._joint_names, q)
                 put(self._frames.write, log, t_ns, q)
         if self._stats():
-            self._snapshots(t_ns or self.clock.now_ns(), t_s, {
+            self._snapshots(t_ns, t_s, {
                 "safety": _STATE_NAMES.get(int(safety), str(safety)), "depth_mm": d, "force_N": f,
                 "completed": self.completed})
         return st
@@ -474,8 +474,7 @@ class MasterSession(_Session):
         self._linger = bool(linger)
         self._rearm_ticks = 0
         self._last_safety = -1
-        self.safety: list[dict[str, Any]] = []
-        self.predicting_episodes = 0
+        self.seen: list[Transition] = []  # the slave's states as its STATE messages reported them
         self.ticks = 0
         self.states = 0
 
@@ -500,7 +499,7 @@ class MasterSession(_Session):
             self._rearm_ticks -= 1
             cmd = cmd._replace(buttons=cmd.buttons | _REARM)
         dl = self._deferred
-        t_ns = self.clock.now_ns() if dl is not None else 0
+        t_ns = self.clock.now_ns()
         if received is not None:
             self.states += 1
             s = int(received.safety_state)
@@ -516,21 +515,17 @@ class MasterSession(_Session):
             put(log.rendered_force, t_ns, self.station.device_force_N.tolist(), self._mode_name)
         if self._stats():
             f = self.station.device_force_N
-            self._snapshots(t_ns or self.clock.now_ns(), t_s, {
+            self._snapshots(t_ns, t_s, {
                 "safety": _STATE_NAMES.get(self._last_safety, "NONE"), "force_N": float(np.linalg.norm(f)),
                 "feedback_gain": self.station.feedback_gain, "done": self.done})
         return cmd
 
     def _seen_safety(self, t_s: float, s: int) -> None:
-        """A change of the slave's reported state: listed, but the FRESH ⇄ PREDICTING flicker only counted."""
+        """A change of the slave's reported state (it starts in IDLE, so a first report of IDLE is none)."""
         last, self._last_safety = self._last_safety, s
-        if {last, s} == {_FRESH, _PREDICTING}:
-            if s == _PREDICTING:
-                self.predicting_episodes += 1
-            return
-        if last >= 0 or s != int(SafetyState.IDLE):
-            self.safety.append({"t_s": t_s, "from": _STATE_NAMES.get(last, "NONE"), "to": _STATE_NAMES.get(s, str(s)),
-                                "reason": "reported by the slave"})
+        start = SafetyState.IDLE if last < 0 else SafetyState(last)
+        if s != start:
+            self.seen.append(Transition(t_s, start, SafetyState(s), "reported by the slave"))
 
     def close(self) -> None:
         """Close the log and a real device (a Phantom's forces go to zero)."""
@@ -543,21 +538,18 @@ class MasterSession(_Session):
 
     def summary(self) -> dict[str, Any]:
         """The master's half of the run's JSON."""
-        return {"safety": self.safety, "predicting": {"episodes": self.predicting_episodes},
-                "operator": self.operator, "mode": self._mode_name,
+        return {**ladder_summary(self.seen), "operator": self.operator, "mode": self._mode_name,
                 "predictor": self.predictor_name, "operator_done": self.station.done, "states_received": self.states}
 
 
 def _operator_device(operator: str, mapping: Any, rng: np.random.Generator, max_duration_s: float) -> Any:
     """The simulated hand of ``operator`` (novice / expert / a demonstration CSV), engaged at its start."""
-    from telesurg.teleop._devices import ReplayMaster, SimulatedMaster, hand_from_tip_mm
-    from telesurg.teleop._operator import Teleoperator, sample_teleoperator
+    from telesurg.teleop._devices import ReplayMaster, SimulatedMaster, start_operator
+    from telesurg.teleop._operator import sample_teleoperator
 
     if operator in OPERATORS:
         params = sample_teleoperator(rng, population=operator)
-        op = Teleoperator(params, mapping.motion_scale)
-        h0 = hand_from_tip_mm(mapping, np.array([0.0, 0.0, op.start_z_mm]))
-        op.reset(rng, 1e-3, int(round(max_duration_s / 1e-3)), (float(h0[0]), float(h0[1]), float(h0[2])))
+        op, h0 = start_operator(params, mapping, rng, 1e-3, int(round(max_duration_s / 1e-3)))
         hand = SimulatedMaster(mapping=mapping)
         hand.reset(op, h0)
         return hand
