@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
+from telesurg._validation import check_mapping, choice, positive
 from telesurg.errors import ConfigError
 
 from ._corrupt import Corruption
@@ -16,7 +17,6 @@ from ._loss import (
     loss_from_dict,
     outages_from,
 )
-from ._validate import check_mapping, choice, positive
 
 __all__ = ["ChannelConfig"]
 

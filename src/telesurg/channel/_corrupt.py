@@ -37,9 +37,8 @@ from numbers import Real
 
 import numpy as np
 
+from telesurg._validation import check_mapping, choice, non_negative, probability
 from telesurg.errors import ConfigError
-
-from ._validate import check_mapping, choice, non_negative, probability
 
 __all__ = ["Corruption"]
 

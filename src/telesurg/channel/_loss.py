@@ -29,10 +29,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from telesurg._validation import check_mapping, non_negative, positive, probability
+from telesurg._validation import real as as_real
 from telesurg.errors import ConfigError
 
 from ._time import TIME_TOL_S
-from ._validate import as_real, check_mapping, non_negative, positive, probability
 
 __all__ = ["BernoulliLoss", "GilbertElliottLoss", "LossModel", "Outage"]
 

@@ -7,6 +7,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike
 
+from telesurg._validation import check_rng
 from telesurg.errors import ConfigError
 
 from ._config import ChannelConfig
@@ -79,14 +80,6 @@ class ImpairedStream:
         return values, seq
 
 
-def _check_rng(rng: object) -> None:
-    if not isinstance(rng, np.random.Generator):
-        raise ConfigError(
-            "rng must be a numpy.random.Generator (e.g. np.random.default_rng(seed)), "
-            f"got {type(rng).__name__}"
-        )
-
-
 def impair(
     stream: ArrayLike,
     config: ChannelConfig,
@@ -126,7 +119,7 @@ def impair(
     """
     if not isinstance(config, ChannelConfig):
         raise ConfigError(f"config must be a ChannelConfig, got {type(config).__name__}")
-    _check_rng(rng)
+    check_rng("impair", rng)
     try:
         x = np.array(stream, dtype=np.float64)
     except (TypeError, ValueError) as exc:

@@ -18,16 +18,15 @@ from typing import NamedTuple
 import numpy as np
 from numpy.typing import ArrayLike
 
+from telesurg._validation import check_rng, choice
 from telesurg.errors import ConfigError
 
 from ._config import STALE_POLICIES, ChannelConfig
 from ._corrupt import flip_float32_bits
 from ._loss import BernoulliLoss, GilbertElliottLoss, ge_next_bad, in_outage
-from ._offline import _check_rng
 from ._plan import BLOCK_PACKETS, draw_block, field_index
 from ._stats import ChannelStats
 from ._time import TIME_TOL_S
-from ._validate import choice
 
 __all__ = ["ImpairmentProxy", "ReceivedTick", "TickReceiver"]
 
@@ -60,7 +59,7 @@ class ImpairmentProxy:
     def __init__(self, config: ChannelConfig, rng: np.random.Generator) -> None:
         if not isinstance(config, ChannelConfig):
             raise ConfigError(f"config must be a ChannelConfig, got {type(config).__name__}")
-        _check_rng(rng)
+        check_rng(type(self).__name__, rng)
         self.config = config
         self.rng = rng
         self._kind: str | None = None  # "fields" or "bytes", fixed by the first packet
