@@ -18,6 +18,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
+from telesurg._validation import check_rng, integer, positive
 from telesurg.data import Demonstration, DemoSet
 from telesurg.errors import ConfigError
 from telesurg.sim._operator import Operator
@@ -101,29 +102,11 @@ class InsertionTruth:
         return None
 
 
-def _check_rng(rng: object) -> np.random.Generator:
-    if not isinstance(rng, np.random.Generator):
-        raise ConfigError(
-            f"rng must be a numpy.random.Generator (e.g. np.random.default_rng(seed)), found {type(rng).__name__}"
-        )
-    return rng
-
-
-def _check_rate(rate_hz: object) -> float:
-    if isinstance(rate_hz, bool) or not isinstance(rate_hz, int | float | np.integer | np.floating):
-        raise ConfigError(f"rate_hz must be a number, found {rate_hz!r}")
-    rate = float(rate_hz)
-    if not (math.isfinite(rate) and 0.0 < rate <= _MAX_RATE_HZ):
-        raise ConfigError(f"rate_hz must be finite, > 0 and <= {_MAX_RATE_HZ:g}, found {rate_hz!r}")
+def _check_rate(owner: str, rate_hz: object) -> float:
+    rate = positive(owner, "rate_hz", rate_hz)
+    if rate > _MAX_RATE_HZ:
+        raise ConfigError(f"{owner}: rate_hz must be <= {_MAX_RATE_HZ:g}, got {rate!r}")
     return rate
-
-
-def _check_count(name: str, value: object) -> int:
-    if isinstance(value, bool) or not isinstance(value, int | np.integer):
-        raise ConfigError(f"{name} must be an integer >= 1, found {value!r}")
-    if value < 1:
-        raise ConfigError(f"{name} must be >= 1, found {value!r}")
-    return int(value)
 
 
 def _resolve_operator(operator: object, rng: np.random.Generator) -> OperatorParams:
@@ -155,9 +138,9 @@ def _run(
     k_lat_hand = op_params.lateral_stiffness_N_per_mm
     c = 1000.0 * h / op_params.mass_kg  # mm/s per N over one physics step
     denom = 1.0 + c * b_hand
-    op_step = op._step
+    op_step = op.step_unchecked
     tissue_step = tissue.step_unchecked
-    k_lat = tissue_params.lateral_stiffness_N_per_mm2
+    balance = tissue.lateral_balance_unchecked
 
     z = op.start_z_mm
     v = 0.0
@@ -173,13 +156,7 @@ def _run(
             zr, vr, xr, yr, om = op_step(t, z, fz, tissue.penetrated)
             v = (v + c * (k_hand * (zr - z) + b_hand * vr - fz)) / denom
             z += h * v
-            kt = k_lat * tissue._len  # wall's lateral stiffness on the shaft (last step)
-            if kt > 0.0:
-                x = (k_lat_hand * xr + kt * tissue._xe) / (k_lat_hand + kt)
-                y = (k_lat_hand * yr + kt * tissue._ye) / (k_lat_hand + kt)
-            else:
-                x = xr
-                y = yr
+            x, y = balance(k_lat_hand, xr, yr)
             fx, fy, fz, tx, ty, tz = tissue_step(x, y, z, om, h)
             t += h
         xs.append(x)
@@ -191,7 +168,7 @@ def _run(
         txs.append(tx)
         tys.append(ty)
         tzs.append(tz)
-        ws.append(tissue._w)
+        ws.append(tissue.wall_deflection_mm)
         if op.done:
             break
 
@@ -254,12 +231,11 @@ def simulate_insertion(
     ConfigError
         For an invalid argument.
     """
-    rng = _check_rng(rng)
-    rate = _check_rate(rate_hz)
-    if isinstance(max_duration_s, bool) or not isinstance(max_duration_s, int | float | np.floating):
-        raise ConfigError(f"max_duration_s must be a number, found {max_duration_s!r}")
-    if not (math.isfinite(max_duration_s) and 0.0 < max_duration_s <= 3600.0):
-        raise ConfigError(f"max_duration_s must be in (0, 3600] s, found {max_duration_s!r}")
+    rng = check_rng("simulate_insertion", rng)
+    rate = _check_rate("simulate_insertion", rate_hz)
+    duration_s = positive("simulate_insertion", "max_duration_s", max_duration_s)
+    if duration_s > 3600.0:
+        raise ConfigError(f"simulate_insertion: max_duration_s must be <= 3600 s, got {duration_s!r}")
     if tissue is None:
         tissue = sample_tissue(rng)
     elif not isinstance(tissue, TissueParams):
@@ -267,7 +243,7 @@ def simulate_insertion(
     else:
         tissue.validate()
     op_params = _resolve_operator(operator, rng)
-    truth = _run(tissue, op_params, rng, rate, float(max_duration_s))
+    truth = _run(tissue, op_params, rng, rate, duration_s)
     position, force, torque = sensor_readings(truth.position_mm, truth.force_N, truth.torque_Nm, rng)
     t_s = np.arange(position.shape[0]) / rate
     demo = Demonstration(str(demo_id), t_s, position, force, torque)
@@ -307,9 +283,9 @@ def generate_demonstrations(
     >>> demos.ids
     ['1', '2']
     """
-    count = _check_count("n", n)
-    rng = _check_rng(rng)
-    rate = _check_rate(rate_hz)
+    count = integer("generate_demonstrations", "n", n, 1)
+    rng = check_rng("generate_demonstrations", rng)
+    rate = _check_rate("generate_demonstrations", rate_hz)
     _check_kind(operator)
     demos = tuple(simulate_insertion(rng, operator=operator, rate_hz=rate, demo_id=str(i + 1))[0] for i in range(count))
     return DemoSet(demos, source="synthetic")
@@ -375,8 +351,8 @@ def true_mean_profile(
     grid = np.asarray(depth_mm, dtype=np.float64)
     if grid.ndim != 1 or grid.size == 0 or not np.all(np.isfinite(grid)):
         raise ConfigError(f"depth_mm must be a non-empty 1-D array of finite depths, found shape {grid.shape}")
-    rng = _check_rng(rng)
-    runs = _check_count("n_mc", n_mc)
+    rng = check_rng("true_mean_profile", rng)
+    runs = integer("true_mean_profile", "n_mc", n_mc, 1)
     _check_kind(operator)
     m = grid.size
     total = np.zeros((m, 3))

@@ -20,12 +20,13 @@ optional small retraction.
 from __future__ import annotations
 
 import math
-from enum import IntEnum
 from typing import NamedTuple
 
 import numpy as np
 
+from telesurg._validation import check_rng, positive
 from telesurg.errors import ConfigError
+from telesurg.sim._hand import DriftAndTremor, InsertionTask, TaskPhase
 from telesurg.sim._technique import OperatorParams
 
 __all__ = ["Operator", "HandCommand"]
@@ -51,19 +52,6 @@ class HandCommand(NamedTuple):
     axial_rate_rad_per_s: float
 
 
-class _Phase(IntEnum):
-    APPROACH = 0
-    PRESS = 1
-    HOLD = 2
-    RETRACT = 3
-    FINAL_HOLD = 4
-    DONE = 5
-
-
-_BLEND_S = 0.25  # approach-to-press speed blend after contact, s
-_TWIST_RAMP_S = 0.3  # twisting fades in after contact and out after the arrest, s
-_FINAL_HOLD_S = 0.3  # hold after the retraction, s
-_TREMOR_Q = 3.0  # quality factor of the tremor resonance
 _BLOCK = 8192  # steps of tremor and drift drawn at a time
 _OVERLAP = 256  # steps over which consecutive tremor blocks are cross-faded
 
@@ -100,12 +88,13 @@ class Operator:
     @property
     def done(self) -> bool:
         """True when the insertion is finished."""
-        return self._ready and self._phase == _Phase.DONE
+        return self._ready and self._task.done
 
     @property
     def contact_time_s(self) -> float | None:
         """When the operator felt the skin, s (None before)."""
-        return self._t_contact
+        tc = self._task.t_contact if self._ready else math.inf
+        return None if tc == math.inf else tc
 
     def reset(self, rng: np.random.Generator, dt_s: float) -> None:
         """Draw this insertion's phases; go back to state A.
@@ -120,47 +109,22 @@ class Operator:
             Step length the operator will be stepped with, s (> 0).
         """
         p = self.params
-        if not isinstance(rng, np.random.Generator):
-            raise ConfigError(f"rng must be a numpy.random.Generator, found {type(rng).__name__}")
-        if not (math.isfinite(dt_s) and dt_s > 0.0):
-            raise ConfigError(f"dt_s must be finite and > 0, found {dt_s!r}")
-        self._rng = rng
-        self._dt = float(dt_s)
-        # Drift: two slow components in random directions, zero at the start.
-        self._drift_f2_hz = p.drift_frequency_hz * float(rng.uniform(1.5, 2.5))
-        self._drift_angles = tuple(float(a) for a in rng.uniform(0.0, 2.0 * math.pi, size=4))
-        # Tremor: white noise shaped in frequency by a resonance at the tremor frequency
-        # (Lorentzian of half-width f/(2Q)), scaled to the tremor's RMS.
-        n = _BLOCK + _OVERLAP
-        freq_hz = np.fft.rfftfreq(n, dt_s)
-        half_width = p.tremor_frequency_hz / (2.0 * _TREMOR_Q)
-        gain = 1.0 / (1.0 + ((freq_hz - p.tremor_frequency_hz) / half_width) ** 2)
-        weights = np.full(gain.size, 2.0)
-        weights[0] = 1.0
-        if n % 2 == 0:
-            weights[-1] = 1.0
-        rms = math.sqrt(float(np.sum(weights * gain**2)) / n)  # RMS of the shaped unit noise
-        self._tremor_gain = gain * ((p.tremor_amplitude_mm / math.sqrt(2.0)) / rms if rms > 0 else 0.0)
+        check_rng("Operator.reset", rng)
+        self._dt = positive("Operator.reset", "dt_s", dt_s)
+        self._wander = DriftAndTremor(p, rng, _BLOCK + _OVERLAP, self._dt)
         self._tremor_tail: np.ndarray | None = None
         self._block_start = 0
         self._lat_x: list[float] = []
         self._lat_y: list[float] = []
         self._tremor_z: list[float] = []
         self._draw_block()
-        self._twist_phase = float(rng.uniform(0.0, 2.0 * math.pi))
-        self._hes_phase = float(rng.uniform(0.0, 2.0 * math.pi))
+        twist_phase = float(rng.uniform(0.0, 2.0 * math.pi))
+        hes_phase = float(rng.uniform(0.0, 2.0 * math.pi))
+        self._task = InsertionTask(p, p.pop_drop_N, self._dt, self.start_z_mm, hes_phase, twist_phase)
         self._k = 0
-        self._phase = _Phase.APPROACH
-        self._z_ref = self.start_z_mm
-        self._t_contact: float | None = None
-        self._tc = math.inf
-        self._f_peak = 0.0
         self._pop_react_at = math.inf
         self._pause_until = -math.inf
         self._final_at = math.inf
-        self._t_arrest = math.inf
-        self._phase_end = math.inf
-        self._retract_left = 0.0
         self._ready = True
 
     def _draw_block(self) -> None:
@@ -169,11 +133,7 @@ class Operator:
         Consecutive tremor blocks are cross-faded over ``_OVERLAP`` steps with
         a cos/sin window, which keeps the variance of independent blocks.
         """
-        p = self.params
-        n = _BLOCK + _OVERLAP
-        tremor = np.fft.irfft(
-            np.fft.rfft(self._rng.standard_normal((n, 3)), axis=0) * self._tremor_gain[:, None], n=n, axis=0
-        )
+        tremor = self._wander.tremor()
         if self._tremor_tail is not None:
             theta = (np.arange(_OVERLAP) + 0.5) * (0.5 * math.pi / _OVERLAP)
             tremor[:_OVERLAP] = np.cos(theta)[:, None] * self._tremor_tail + np.sin(theta)[:, None] * tremor[:_OVERLAP]
@@ -181,12 +141,7 @@ class Operator:
         self._tremor_tail = tremor[_BLOCK:]
         tremor = tremor[:_BLOCK]
         t = (self._block_start + np.arange(_BLOCK)) * self._dt
-        ph1, ph2, dir1, dir2 = self._drift_angles
-        c1 = np.sin(2.0 * math.pi * p.drift_frequency_hz * t + ph1) - math.sin(ph1)
-        c2 = 0.5 * (np.sin(2.0 * math.pi * self._drift_f2_hz * t + ph2) - math.sin(ph2))
-        scale = p.drift_amplitude_mm / 1.5
-        self._lat_x = (scale * (math.cos(dir1) * c1 + math.cos(dir2) * c2) + tremor[:, 0]).tolist()
-        self._lat_y = (scale * (math.sin(dir1) * c1 + math.sin(dir2) * c2) + tremor[:, 1]).tolist()
+        self._lat_x, self._lat_y = self._wander.lateral(t, tremor)
         self._tremor_z = tremor[:, 2].tolist()
 
     def step(self, t_s: float, tip_z_mm: float, force_z_N: float, through: bool) -> HandCommand:
@@ -209,83 +164,45 @@ class Operator:
         """
         if not self._ready:
             raise ConfigError("Operator.step called before reset(rng, dt_s)")
-        return HandCommand(*self._step(t_s, tip_z_mm, force_z_N, through))
+        return HandCommand(*self.step_unchecked(t_s, tip_z_mm, force_z_N, through))
 
-    def _step(self, t: float, z: float, fz: float, through: bool) -> tuple[float, float, float, float, float]:
-        """Unchecked :meth:`step` returning a plain tuple."""
+    def step_unchecked(self, t: float, z: float, fz: float, through: bool) -> tuple[float, float, float, float, float]:
+        """:meth:`step` without checks, returning a plain tuple (the 1 kHz path).
+
+        Pressing ends ``reaction_time_s`` after the trocar is through (the
+        arrest); a pop felt while pressing makes the hand pause for
+        ``pop_pause_s``, ``reaction_time_s`` after it.
+        """
         p = self.params
         k = self._k - self._block_start
         if k >= _BLOCK:
             self._draw_block()
             k -= _BLOCK
         self._k += 1
-        phase = self._phase
+        task = self._task
+        phase = task.phase
         v_ref = 0.0
-        if phase == _Phase.APPROACH:
+        if phase == TaskPhase.APPROACH:
             v_ref = p.approach_speed_mm_per_s
             if fz > p.contact_threshold_N:
-                self._t_contact = t
-                self._tc = t
-                self._f_peak = fz
-                self._phase = phase = _Phase.PRESS
-        if phase == _Phase.PRESS:
-            since = t - self._tc
-            v = p.press_speed_mm_per_s
-            if p.hesitation_amplitude > 0.0:
-                v *= 1.0 + p.hesitation_amplitude * math.sin(
-                    2.0 * math.pi * p.hesitation_frequency_hz * since + self._hes_phase
-                )
-            if since < _BLEND_S:
-                a = since / _BLEND_S
-                v = (1.0 - a) * p.approach_speed_mm_per_s + a * v
-            # A pop: the resistance suddenly gives way.
-            if fz > self._f_peak:
-                self._f_peak = fz
-            elif self._f_peak > 2.0 * p.pop_drop_N and fz < self._f_peak - max(p.pop_drop_N, 0.4 * self._f_peak):
+                task.touch(t, fz)
+                phase = TaskPhase.PRESS
+        if phase == TaskPhase.PRESS:
+            v = task.press_speed(t)
+            if task.felt_pop(fz):  # the resistance suddenly gives way
                 if self._pop_react_at == math.inf:
                     self._pop_react_at = t + p.reaction_time_s
-                self._f_peak = fz
+                task.f_peak = fz
             if through and self._final_at == math.inf:
                 self._final_at = t + p.reaction_time_s
             if t >= self._final_at:
-                # Arrest: the hand stops where the tool is.
-                self._z_ref = z
-                self._t_arrest = t
-                self._phase_end = t + p.hold_s
-                self._phase = phase = _Phase.HOLD
+                task.arrest(t, z)  # the hand stops where the tool is
             else:
                 if t >= self._pop_react_at:
                     self._pop_react_at = math.inf
                     self._pause_until = t + p.pop_pause_s
                 v_ref = 0.0 if t < self._pause_until else v
-        if phase == _Phase.HOLD:
-            v_ref = 0.0
-            if t >= self._phase_end:
-                if p.retraction_mm > 0.0:
-                    self._retract_left = p.retraction_mm
-                    self._phase = phase = _Phase.RETRACT
-                else:
-                    self._phase_end = t + _FINAL_HOLD_S
-                    self._phase = phase = _Phase.FINAL_HOLD
-        if phase == _Phase.RETRACT:
-            v_ref = -p.retraction_speed_mm_per_s
-            self._retract_left -= p.retraction_speed_mm_per_s * self._dt
-            if self._retract_left <= 0.0:
-                v_ref = 0.0
-                self._phase_end = t + _FINAL_HOLD_S
-                self._phase = phase = _Phase.FINAL_HOLD
-        if phase == _Phase.FINAL_HOLD and t >= self._phase_end:
-            self._phase = _Phase.DONE
-        self._z_ref += v_ref * self._dt
-
-        # Twisting: fades in after contact, out after the arrest.
-        omega = 0.0
-        tc = self._tc
-        if tc < t and p.twist_amplitude_rad > 0.0:
-            gate = min(1.0, (t - tc) / _TWIST_RAMP_S)
-            if t > self._t_arrest:
-                gate = min(gate, max(0.0, 1.0 - (t - self._t_arrest) / _TWIST_RAMP_S))
-            if gate > 0.0:
-                w = 2.0 * math.pi * p.twist_frequency_hz
-                omega = gate * p.twist_amplitude_rad * w * math.cos(w * (t - tc) + self._twist_phase)
-        return self._z_ref + self._tremor_z[k], v_ref, self._lat_x[k], self._lat_y[k], omega
+        v_ref = task.after_arrest(t, v_ref)
+        task.z_ref += v_ref * self._dt
+        _, omega = task.twist(t)
+        return task.z_ref + self._tremor_z[k], v_ref, self._lat_x[k], self._lat_y[k], omega

@@ -6,10 +6,12 @@ See :mod:`telesurg.sim._tissue` for the mechanics these parameters feed.
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
 
+from telesurg._validation import non_negative, positive
 from telesurg.errors import ConfigError
 
 __all__ = ["LAYER_NAMES", "LayerParams", "TissueParams", "sample_tissue"]
@@ -109,34 +111,25 @@ class TissueParams:
         for i, layer in enumerate(self.layers):
             if not isinstance(layer, LayerParams):
                 raise ConfigError(f"layer {i} must be a LayerParams, found {type(layer).__name__}")
-            for field_name, lo, strict in (
-                ("thickness_mm", 0.0, True),
-                ("a1_N_per_mm", 0.0, True),
-                ("a2_N_per_mm2", 0.0, False),
-                ("puncture_force_N", 0.0, True),
-                ("cutting_force_N", 0.0, False),
-            ):
-                _check_number(f"layer {i} ({layer.name}) {field_name}", getattr(layer, field_name), lo, strict)
-        for field_name, lo, strict in (
-            ("tent_k1_N_per_mm", 0.0, True),
-            ("tent_k2_N_per_mm2", 0.0, False),
-            ("friction_N_per_mm", 0.0, False),
-            ("presliding_mm", 0.0, True),
-            ("lateral_stiffness_N_per_mm2", 0.0, False),
-            ("twist_friction", 0.0, False),
-            ("trocar_radius_mm", 0.0, True),
-            ("twist_rate_eps_rad_per_s", 0.0, True),
-        ):
-            _check_number(f"TissueParams.{field_name}", getattr(self, field_name), lo, strict)
+            check_fields(f"TissueParams: layer {i} ({layer.name})", layer,
+                         ("thickness_mm", "a1_N_per_mm", "puncture_force_N"), ("a2_N_per_mm2", "cutting_force_N"))
+        check_fields("TissueParams", self, ("tent_k1_N_per_mm", "presliding_mm", "trocar_radius_mm",
+                                            "twist_rate_eps_rad_per_s"),
+                     ("tent_k2_N_per_mm2", "friction_N_per_mm", "lateral_stiffness_N_per_mm2", "twist_friction"))
 
 
-def _check_number(name: str, value: object, lo: float, strict: bool) -> None:
-    if isinstance(value, bool) or not isinstance(value, int | float | np.floating | np.integer):
-        raise ConfigError(f"{name} must be a real number, found {value!r}")
-    v = float(value)
-    if not math.isfinite(v) or v < lo or (strict and v == lo):
-        op = ">" if strict else ">="
-        raise ConfigError(f"{name} must be finite and {op} {lo:g}, found {value!r}")
+def check_fields(owner: str, obj: object, positive_fields: Sequence[str], non_negative_fields: Sequence[str]) -> None:
+    """Each of ``obj``'s ``positive_fields`` a finite number > 0, each of ``non_negative_fields`` >= 0.
+
+    Raises
+    ------
+    ConfigError
+        Naming ``owner`` and the first invalid field, with the value found.
+    """
+    for name in positive_fields:
+        positive(owner, name, getattr(obj, name))
+    for name in non_negative_fields:
+        non_negative(owner, name, getattr(obj, name))
 
 
 def _inv_quadratic(f: float, a1: float, a2: float) -> float:

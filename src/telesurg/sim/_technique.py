@@ -11,7 +11,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from telesurg.errors import ConfigError
-from telesurg.sim._patient import _check_number
+from telesurg.sim._patient import check_fields
 
 __all__ = ["OperatorParams", "sample_expert", "sample_novice", "sample_operator"]
 
@@ -134,10 +134,7 @@ class OperatorParams:
             "hold_s",
             "retraction_mm",
         )
-        for name in positive:
-            _check_number(f"OperatorParams.{name}", getattr(self, name), 0.0, True)
-        for name in non_negative:
-            _check_number(f"OperatorParams.{name}", getattr(self, name), 0.0, False)
+        check_fields("OperatorParams", self, positive, non_negative)
 
 
 def sample_expert(rng: np.random.Generator) -> OperatorParams:
@@ -181,31 +178,7 @@ def sample_expert(rng: np.random.Generator) -> OperatorParams:
     -------
     OperatorParams
     """
-    u = rng.uniform
-    retract = bool(rng.random() < 0.5)
-    return OperatorParams(
-        kind="expert",
-        start_height_mm=float(u(10.0, 20.0)),
-        approach_speed_mm_per_s=float(u(8.0, 14.0)),
-        press_speed_mm_per_s=float(u(5.0, 8.0)),
-        hand_stiffness_N_per_mm=float(u(8.0, 12.0)),
-        hand_damping_ratio=float(u(0.6, 0.9)),
-        mass_kg=float(u(0.3, 0.6)),
-        lateral_stiffness_N_per_mm=float(u(2.0, 4.0)),
-        reaction_time_s=float(u(0.10, 0.15)),
-        pop_pause_s=float(u(0.1, 0.3)),
-        twist_amplitude_rad=math.radians(float(u(15.0, 35.0))),
-        twist_frequency_hz=float(u(1.0, 2.0)),
-        drift_amplitude_mm=float(u(0.5, 1.5)),
-        drift_frequency_hz=float(u(0.05, 0.2)),
-        tremor_amplitude_mm=float(u(0.05, 0.1)),
-        tremor_frequency_hz=float(u(8.0, 12.0)),
-        hesitation_amplitude=0.0,
-        hesitation_frequency_hz=0.5,
-        hold_s=float(u(0.3, 0.8)),
-        retraction_mm=float(u(2.0, 4.0)) if retract else 0.0,
-        retraction_speed_mm_per_s=float(u(3.0, 6.0)),
-    )
+    return _sample("expert", rng)
 
 
 def sample_novice(rng: np.random.Generator) -> OperatorParams:
@@ -246,31 +219,76 @@ def sample_novice(rng: np.random.Generator) -> OperatorParams:
     -------
     OperatorParams
     """
+    return _sample("novice", rng)
+
+
+#: Each population's draws, in the order they are drawn: ``(low, high)`` of a ``U(low, high)``
+#: draw, or a constant (no draw).  The twist amplitude is drawn in degrees; the retraction
+#: only if the operator retracts (``p = 1/2``, drawn first).  See the tables of
+#: :func:`sample_expert` and :func:`sample_novice`.
+_POPULATIONS: dict[str, dict[str, tuple[float, float] | float]] = {
+    "expert": {
+        "start_height_mm": (10.0, 20.0),
+        "approach_speed_mm_per_s": (8.0, 14.0),
+        "press_speed_mm_per_s": (5.0, 8.0),
+        "hand_stiffness_N_per_mm": (8.0, 12.0),
+        "hand_damping_ratio": (0.6, 0.9),
+        "mass_kg": (0.3, 0.6),
+        "lateral_stiffness_N_per_mm": (2.0, 4.0),
+        "reaction_time_s": (0.10, 0.15),
+        "pop_pause_s": (0.1, 0.3),
+        "twist_amplitude_rad": (15.0, 35.0),
+        "twist_frequency_hz": (1.0, 2.0),
+        "drift_amplitude_mm": (0.5, 1.5),
+        "drift_frequency_hz": (0.05, 0.2),
+        "tremor_amplitude_mm": (0.05, 0.1),
+        "tremor_frequency_hz": (8.0, 12.0),
+        "hesitation_amplitude": 0.0,
+        "hesitation_frequency_hz": 0.5,
+        "hold_s": (0.3, 0.8),
+        "retraction_mm": (2.0, 4.0),
+        "retraction_speed_mm_per_s": (3.0, 6.0),
+    },
+    "novice": {
+        "start_height_mm": (10.0, 20.0),
+        "approach_speed_mm_per_s": (5.0, 10.0),
+        "press_speed_mm_per_s": (2.5, 4.5),
+        "hand_stiffness_N_per_mm": (3.0, 5.0),
+        "hand_damping_ratio": (0.4, 0.7),
+        "mass_kg": (0.3, 0.6),
+        "lateral_stiffness_N_per_mm": (1.0, 2.5),
+        "reaction_time_s": (0.20, 0.35),
+        "pop_pause_s": (0.3, 0.8),
+        "twist_amplitude_rad": (0.0, 15.0),
+        "twist_frequency_hz": (0.5, 1.5),
+        "drift_amplitude_mm": (8.0, 13.0),
+        "drift_frequency_hz": (0.05, 0.2),
+        "tremor_amplitude_mm": (0.08, 0.15),
+        "tremor_frequency_hz": (8.0, 12.0),
+        "hesitation_amplitude": (0.8, 1.6),
+        "hesitation_frequency_hz": (0.3, 0.7),
+        "hold_s": (0.3, 1.0),
+        "retraction_mm": (2.0, 5.0),
+        "retraction_speed_mm_per_s": (3.0, 6.0),
+    },
+}
+
+
+def _sample(kind: str, rng: np.random.Generator) -> OperatorParams:
+    """One technique of population ``kind`` (:data:`_POPULATIONS`), drawing in the table's order."""
     u = rng.uniform
     retract = bool(rng.random() < 0.5)
-    return OperatorParams(
-        kind="novice",
-        start_height_mm=float(u(10.0, 20.0)),
-        approach_speed_mm_per_s=float(u(5.0, 10.0)),
-        press_speed_mm_per_s=float(u(2.5, 4.5)),
-        hand_stiffness_N_per_mm=float(u(3.0, 5.0)),
-        hand_damping_ratio=float(u(0.4, 0.7)),
-        mass_kg=float(u(0.3, 0.6)),
-        lateral_stiffness_N_per_mm=float(u(1.0, 2.5)),
-        reaction_time_s=float(u(0.20, 0.35)),
-        pop_pause_s=float(u(0.3, 0.8)),
-        twist_amplitude_rad=math.radians(float(u(0.0, 15.0))),
-        twist_frequency_hz=float(u(0.5, 1.5)),
-        drift_amplitude_mm=float(u(8.0, 13.0)),
-        drift_frequency_hz=float(u(0.05, 0.2)),
-        tremor_amplitude_mm=float(u(0.08, 0.15)),
-        tremor_frequency_hz=float(u(8.0, 12.0)),
-        hesitation_amplitude=float(u(0.8, 1.6)),
-        hesitation_frequency_hz=float(u(0.3, 0.7)),
-        hold_s=float(u(0.3, 1.0)),
-        retraction_mm=float(u(2.0, 5.0)) if retract else 0.0,
-        retraction_speed_mm_per_s=float(u(3.0, 6.0)),
-    )
+    values: dict[str, float] = {}
+    for name, spec in _POPULATIONS[kind].items():
+        if not isinstance(spec, tuple):
+            values[name] = spec
+        elif name == "retraction_mm" and not retract:
+            values[name] = 0.0
+        elif name == "twist_amplitude_rad":
+            values[name] = math.radians(float(u(*spec)))
+        else:
+            values[name] = float(u(*spec))
+    return OperatorParams(kind=kind, **values)  # type: ignore[arg-type]
 
 
 _SAMPLERS = {"expert": sample_expert, "novice": sample_novice}

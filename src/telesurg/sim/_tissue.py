@@ -203,6 +203,21 @@ class LayeredTissue:
         """Current tenting of the wall, mm (positive into the patient)."""
         return self._w
 
+    def lateral_balance_unchecked(self, k_hand_N_per_mm: float, x_ref_mm: float,
+                                  y_ref_mm: float) -> tuple[float, float]:
+        """Where the tip sits laterally, held by a hand of lateral stiffness ``k_hand_N_per_mm`` at
+        ``(x_ref_mm, y_ref_mm)`` against the wall on the shaft (quasi-static; the contact of the last step).
+
+        The wall pulls the shaft toward the entry point with ``k_lat * L``
+        (:attr:`lateral_stiffness_N_per_mm`); without contact the tip is where the hand is.
+        Returns ``(x, y)``, mm.
+        """
+        kt = self._klat * self._len
+        if kt > 0.0:
+            return ((k_hand_N_per_mm * x_ref_mm + kt * self._xe) / (k_hand_N_per_mm + kt),
+                    (k_hand_N_per_mm * y_ref_mm + kt * self._ye) / (k_hand_N_per_mm + kt))
+        return x_ref_mm, y_ref_mm
+
     # -- stepping ------------------------------------------------------------------------------
     def step(
         self, tip_position_mm: NDArray[np.float64], axial_rate_rad_per_s: float, dt_s: float
