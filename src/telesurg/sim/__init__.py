@@ -2,7 +2,9 @@
 
 A layered, insufflated abdominal wall (:class:`LayeredTissue`), an operator's
 hand as an impedance with the twisting technique, drift, tremor, plunge and
-arrest (:class:`Operator`, :func:`sample_expert`, :func:`sample_novice`), and
+arrest (:class:`Operator`, :func:`sample_expert`, :func:`sample_novice`; the
+task's states and the drift and tremor, :class:`InsertionTask` and
+:class:`DriftAndTremor`, are shared with the tele-operator), and
 an ATI Nano25 sensor model, run in a 1 kHz closed loop
 (:func:`simulate_insertion`, :func:`generate_demonstrations`).  The
 tele-operated loop of the assistance study (the novice at the master, the
@@ -21,6 +23,7 @@ from telesurg.sim._generate import (
     simulate_insertion,
     true_mean_profile,
 )
+from telesurg.sim._hand import DriftAndTremor, InsertionTask, TaskPhase
 from telesurg.sim._operator import HandCommand, Operator
 from telesurg.sim._patient import LAYER_NAMES, LayerParams, TissueParams, sample_tissue
 from telesurg.sim._sensor import (
@@ -38,13 +41,16 @@ __all__ = [
     "NANO25_FORCE_RESOLUTION_N",
     "NANO25_TORQUE_RESOLUTION_NM",
     "POSITION_NOISE_MM",
+    "DriftAndTremor",
     "HandCommand",
+    "InsertionTask",
     "InsertionTruth",
     "LayerParams",
     "LayeredTissue",
     "Operator",
     "OperatorParams",
     "PunctureEvent",
+    "TaskPhase",
     "TissueParams",
     "default_demonstrations",
     "generate_demonstrations",

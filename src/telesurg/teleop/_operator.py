@@ -52,31 +52,17 @@ from __future__ import annotations
 
 import math
 from dataclasses import asdict, dataclass
-from enum import IntEnum
 from typing import Any, NamedTuple
 
 import numpy as np
 
+from telesurg._validation import check_rng, fraction, integer, non_negative, positive
 from telesurg.errors import ConfigError
-from telesurg.sim import OperatorParams, sample_operator
+from telesurg.sim import DriftAndTremor, InsertionTask, OperatorParams, TaskPhase, sample_operator
 
 __all__ = ["TeleoperatorCommand", "TeleoperatorParams", "Teleoperator", "sample_teleoperator"]
 
-_BLEND_S = 0.25  # approach-to-press speed blend after contact, s
-_TWIST_RAMP_S = 0.3  # twisting fades in after contact and out after the arrest, s
-_FINAL_HOLD_S = 0.3  # hold after the retraction, s
-_TREMOR_Q = 3.0  # quality factor of the tremor resonance
 _CONFIRM_S = 1.0  # after a loss of resistance, how long past the expected visual cue the operator waits, s
-
-
-def _check_number(name: str, value: object, lo: float, strict: bool) -> None:
-    """``value`` a finite real number ``>= lo`` (``> lo`` if ``strict``), or ConfigError."""
-    if isinstance(value, bool) or not isinstance(value, int | float | np.floating | np.integer):
-        raise ConfigError(f"{name} must be a real number, found {value!r}")
-    v = float(value)
-    if not math.isfinite(v) or v < lo or (strict and v == lo):
-        op = ">" if strict else ">="
-        raise ConfigError(f"{name} must be finite and {op} {lo:g}, found {value!r}")
 
 
 @dataclass(frozen=True)
@@ -141,11 +127,10 @@ class TeleoperatorParams:
             raise ConfigError(f"technique must be an OperatorParams, found {type(self.technique).__name__}")
         self.technique.validate()
         for name in ("visual_delay_s", "visual_breakthrough_s", "heed_gain_mm_per_s_per_N", "visual_gain_per_s"):
-            _check_number(f"TeleoperatorParams.{name}", getattr(self, name), 0.0, False)
-        for name in ("force_threshold_N", "pop_drop_N", "caution_force_N", "loss_of_resistance"):
-            _check_number(f"TeleoperatorParams.{name}", getattr(self, name), 0.0, True)
-        if not self.loss_of_resistance < 1.0:
-            raise ConfigError(f"TeleoperatorParams.loss_of_resistance must be < 1, found {self.loss_of_resistance!r}")
+            non_negative("TeleoperatorParams", name, getattr(self, name))
+        for name in ("force_threshold_N", "pop_drop_N", "caution_force_N"):
+            positive("TeleoperatorParams", name, getattr(self, name))
+        fraction("TeleoperatorParams", "loss_of_resistance", self.loss_of_resistance)
 
     def to_dict(self) -> dict[str, Any]:
         """Plain JSON-able dict (the technique nested)."""
@@ -202,8 +187,7 @@ def sample_teleoperator(rng: np.random.Generator, *, population: str = "novice")
     -------
     TeleoperatorParams
     """
-    if not isinstance(rng, np.random.Generator):
-        raise ConfigError(f"rng must be a numpy.random.Generator, found {type(rng).__name__}")
+    check_rng("sample_teleoperator", rng)
     technique = sample_operator(population, rng)
     u = rng.uniform
     ignores = bool(rng.random() < 0.2)
@@ -242,16 +226,6 @@ class TeleoperatorCommand(NamedTuple):
     roll_rate_rad_per_s: float
 
 
-class _Phase(IntEnum):
-    APPROACH = 0
-    PRESS = 1
-    PAUSE = 2
-    HOLD = 3
-    RETRACT = 4
-    FINAL_HOLD = 5
-    DONE = 6
-
-
 class Teleoperator:
     """A novice's hand at the master, stepped in a 1 kHz closed loop.
 
@@ -274,10 +248,8 @@ class Teleoperator:
         if not isinstance(params, TeleoperatorParams):
             raise ConfigError(f"params must be a TeleoperatorParams, found {type(params).__name__}")
         params.validate()
-        if not (isinstance(motion_scale, int | float) and math.isfinite(motion_scale) and motion_scale > 0.0):
-            raise ConfigError(f"motion_scale must be a finite number > 0, found {motion_scale!r}")
         self.params = params
-        self.motion_scale = float(motion_scale)
+        self.motion_scale = positive("Teleoperator", "motion_scale", motion_scale)
         self._ready = False
 
     # ------------------------------------------------------------------ set-up
@@ -307,12 +279,12 @@ class Teleoperator:
     @property
     def done(self) -> bool:
         """True when the insertion is finished."""
-        return self._ready and self._phase == _Phase.DONE
+        return self._ready and self._task.done
 
     @property
     def phase(self) -> str:
         """Name of the current state of the task."""
-        return self._phase.name.lower() if self._ready else "unset"
+        return self._task.phase.name.lower() if self._ready else "unset"
 
     def reset(
         self, rng: np.random.Generator, dt_s: float, n_steps: int, hand_start_mm: tuple[float, float, float]
@@ -330,38 +302,19 @@ class Teleoperator:
         hand_start_mm : tuple of float
             Starting hand position (master mm, port axes).
         """
-        if not isinstance(rng, np.random.Generator):
-            raise ConfigError(f"rng must be a numpy.random.Generator, found {type(rng).__name__}")
-        if not (math.isfinite(dt_s) and dt_s > 0.0):
-            raise ConfigError(f"dt_s must be finite and > 0, found {dt_s!r}")
-        if n_steps < 1:
-            raise ConfigError(f"n_steps must be >= 1, found {n_steps}")
+        check_rng("Teleoperator.reset", rng)
+        dt_s = positive("Teleoperator.reset", "dt_s", dt_s)
+        n_steps = integer("Teleoperator.reset", "n_steps", n_steps, 1)
         p = self.params
         t = p.technique
-        self._dt = float(dt_s)
-        # Slow drift of the hand: two components in random directions, zero at the start.
-        f2 = t.drift_frequency_hz * float(rng.uniform(1.5, 2.5))
-        ph1, ph2, dir1, dir2 = (float(a) for a in rng.uniform(0.0, 2.0 * math.pi, size=4))
-        # Tremor: white noise shaped by a resonance at the tremor frequency, scaled to its RMS.
-        n = 1 << max(8, int(math.ceil(math.log2(n_steps))))
-        freq = np.fft.rfftfreq(n, dt_s)
-        half_width = t.tremor_frequency_hz / (2.0 * _TREMOR_Q)
-        gain = 1.0 / (1.0 + ((freq - t.tremor_frequency_hz) / half_width) ** 2)
-        weights = np.full(gain.size, 2.0)
-        weights[0] = 1.0
-        weights[-1] = 1.0
-        rms = math.sqrt(float(np.sum(weights * gain**2)) / n)
-        gain *= (t.tremor_amplitude_mm / math.sqrt(2.0)) / rms if rms > 0 else 0.0
-        tremor = np.fft.irfft(np.fft.rfft(rng.standard_normal((n, 3)), axis=0) * gain[:, None], n=n, axis=0)[:n_steps]
-        time = np.arange(n_steps) * dt_s
-        c1 = np.sin(2.0 * math.pi * t.drift_frequency_hz * time + ph1) - math.sin(ph1)
-        c2 = 0.5 * (np.sin(2.0 * math.pi * f2 * time + ph2) - math.sin(ph2))
-        scale = t.drift_amplitude_mm / 1.5
-        self._lat_x = (scale * (math.cos(dir1) * c1 + math.cos(dir2) * c2) + tremor[:, 0]).tolist()
-        self._lat_y = (scale * (math.sin(dir1) * c1 + math.sin(dir2) * c2) + tremor[:, 1]).tolist()
+        self._dt = dt_s
+        # The hand's drift and tremor, drawn for the whole trial at once.
+        wander = DriftAndTremor(t, rng, 1 << max(8, int(math.ceil(math.log2(n_steps)))), dt_s)
+        tremor = wander.tremor()[:n_steps]
+        self._lat_x, self._lat_y = wander.lateral(np.arange(n_steps) * dt_s, tremor)
         self._trem_z = tremor[:, 2].tolist()
-        self._twist_phase = float(rng.uniform(0.0, 2.0 * math.pi))
-        self._hes_phase = float(rng.uniform(0.0, 2.0 * math.pi))
+        twist_phase = float(rng.uniform(0.0, 2.0 * math.pi))
+        hes_phase = float(rng.uniform(0.0, 2.0 * math.pi))
         # Perception delay lines (ring buffers).
         self._nh = max(0, int(round(p.haptic_reaction_s / dt_s)))
         self._nv = max(0, int(round(p.visual_delay_s / dt_s)))
@@ -373,19 +326,13 @@ class Teleoperator:
         self._vx = [0.0] * self._ring_v
         self._vy = [0.0] * self._ring_v
         self._k = 0
-        self._phase = _Phase.APPROACH
-        self._x0, self._y0, self._z_ref = (float(v) for v in hand_start_mm)
-        self._cx = self._x0
-        self._cy = self._y0
-        self._tc = math.inf
-        self._t_contact: float | None = None
-        self._f_peak = 0.0
+        x0, y0, z0 = (float(v) for v in hand_start_mm)
+        self._task = InsertionTask(t, p.pop_drop_N, dt_s, z0, hes_phase, twist_phase)
+        self._cx = x0
+        self._cy = y0
         self._f_pop = 0.0
         self._pop_t = math.inf
         self._pause_end = math.inf
-        self._phase_end = math.inf
-        self._t_arrest = math.inf
-        self._retract_left = 0.0
         self._n_steps = n_steps
         self.pops_felt = 0
         self.arrest_time_s: float | None = None
@@ -395,7 +342,8 @@ class Teleoperator:
     @property
     def contact_time_s(self) -> float | None:
         """When the operator perceived the skin contact, s (None before)."""
-        return self._t_contact
+        tc = self._task.t_contact if self._ready else math.inf
+        return None if tc == math.inf else tc
 
     # ------------------------------------------------------------------ stepping
     def step(
@@ -501,72 +449,44 @@ class Teleoperator:
         seen_contact = t >= t_contact + p.visual_delay_s
         seen_through = t >= t_through + p.visual_breakthrough_s
 
-        phase = self._phase
+        task = self._task
+        phase = task.phase
         v = 0.0  # trocar speed the operator aims at, mm/s
-        if phase == _Phase.APPROACH:
+        if phase == TaskPhase.APPROACH:
             v = tech.approach_speed_mm_per_s
             if resist > p.force_threshold_N or seen_contact:
-                self._t_contact = t
-                self._tc = t
-                self._f_peak = max(resist, 0.0)
-                self._phase = phase = _Phase.PRESS
-        if phase == _Phase.PAUSE:
+                task.touch(t, max(resist, 0.0))
+                phase = TaskPhase.PRESS
+        if phase == TaskPhase.PAUSE:
             if seen_through:
                 phase = self._arrest(t, hand_z, "haptic+visual")
             elif t >= self._pause_end:
                 # Loss of resistance: keep still until the video confirms, for a while.
                 lost = resist < p.loss_of_resistance * self._f_pop
                 if not lost or t >= self._pop_t + p.visual_breakthrough_s + _CONFIRM_S:
-                    self._f_peak = max(resist, 0.0)
-                    self._phase = phase = _Phase.PRESS
-        if phase == _Phase.PRESS:
-            since = t - self._tc
-            v = tech.press_speed_mm_per_s
-            if tech.hesitation_amplitude > 0.0:
-                v *= 1.0 + tech.hesitation_amplitude * math.sin(
-                    2.0 * math.pi * tech.hesitation_frequency_hz * since + self._hes_phase
-                )
-            if since < _BLEND_S:
-                a = since / _BLEND_S
-                v = (1.0 - a) * tech.approach_speed_mm_per_s + a * v
+                    task.f_peak = max(resist, 0.0)
+                    task.phase = phase = TaskPhase.PRESS
+        if phase == TaskPhase.PRESS:
+            v = task.press_speed(t)
             if resist > 0.0:
                 v /= 1.0 + resist / p.caution_force_N
-            if resist > self._f_peak:
-                self._f_peak = resist
-            elif self._f_peak > 2.0 * p.pop_drop_N and resist < self._f_peak - max(p.pop_drop_N, 0.4 * self._f_peak):
+            if task.felt_pop(resist):
                 # A felt pop (already delayed by the reaction time): stop and look.
                 self.pops_felt += 1
-                self._f_pop = self._f_peak
+                self._f_pop = task.f_peak
                 self._pop_t = t
-                self._f_peak = max(resist, 0.0)
+                task.f_peak = max(resist, 0.0)
                 self._pause_end = t + tech.pop_pause_s
-                self._phase = phase = _Phase.PAUSE
+                task.phase = phase = TaskPhase.PAUSE
                 v = 0.0
-            if phase == _Phase.PRESS and seen_through:
+            if phase == TaskPhase.PRESS and seen_through:
                 phase = self._arrest(t, hand_z, "visual")
                 v = 0.0
-        if phase == _Phase.PAUSE:
+        if phase == TaskPhase.PAUSE:
             v = 0.0
-        if phase == _Phase.HOLD:
-            v = 0.0
-            if t >= self._phase_end:
-                if tech.retraction_mm > 0.0:
-                    self._retract_left = tech.retraction_mm
-                    self._phase = phase = _Phase.RETRACT
-                else:
-                    self._phase_end = t + _FINAL_HOLD_S
-                    self._phase = phase = _Phase.FINAL_HOLD
-        if phase == _Phase.RETRACT:
-            v = -tech.retraction_speed_mm_per_s
-            self._retract_left -= tech.retraction_speed_mm_per_s * dt
-            if self._retract_left <= 0.0:
-                v = 0.0
-                self._phase_end = t + _FINAL_HOLD_S
-                self._phase = phase = _Phase.FINAL_HOLD
-        if phase == _Phase.FINAL_HOLD and t >= self._phase_end:
-            self._phase = _Phase.DONE
+        v = task.after_arrest(t, v)
         vz = v / ms
-        self._z_ref += vz * dt
+        task.z_ref += vz * dt
 
         # Lateral: the hand drifts; the operator follows felt sideways forces and
         # corrects the offset seen on the video (converted to hand millimetres).
@@ -575,34 +495,19 @@ class Teleoperator:
         self._cx += dt * (heed * gx - vis * sx)
         self._cy += dt * (heed * gy - vis * sy)
 
-        # Twisting: fades in after contact, out after the arrest.
-        roll = 0.0
-        roll_rate = 0.0
-        tc = self._tc
-        if tc < t and tech.twist_amplitude_rad > 0.0:
-            gate = min(1.0, (t - tc) / _TWIST_RAMP_S)
-            if t > self._t_arrest:
-                gate = min(gate, max(0.0, 1.0 - (t - self._t_arrest) / _TWIST_RAMP_S))
-            if gate > 0.0:
-                w = 2.0 * math.pi * tech.twist_frequency_hz
-                arg = w * (t - tc) + self._twist_phase
-                roll = gate * tech.twist_amplitude_rad * (math.sin(arg) - math.sin(self._twist_phase))
-                roll_rate = gate * tech.twist_amplitude_rad * w * math.cos(arg)
+        roll, roll_rate = task.twist(t)  # the twisting technique
         return (
             self._cx + self._lat_x[kk],
             self._cy + self._lat_y[kk],
-            self._z_ref + self._trem_z[kk],
+            task.z_ref + self._trem_z[kk],
             vz,
             roll,
             roll_rate,
         )
 
-    def _arrest(self, t: float, hand_z: float, cue: str) -> _Phase:
+    def _arrest(self, t: float, hand_z: float, cue: str) -> TaskPhase:
         """Stop where the hand is; hold."""
-        self._z_ref = hand_z
-        self._t_arrest = t
+        self._task.arrest(t, hand_z)
         self.arrest_time_s = t
         self.arrest_cue = cue
-        self._phase_end = t + self.params.technique.hold_s
-        self._phase = _Phase.HOLD
-        return _Phase.HOLD
+        return TaskPhase.HOLD
