@@ -10,6 +10,9 @@ import pytest
 from telesurg.errors import ConfigError
 from telesurg.kinematics import (
     MASTER_GIMBAL_BASE_FRAME,
+    MASTER_IK_OK,
+    MASTER_IK_ON_AXIS,
+    MASTER_IK_OUT_OF_REACH,
     PHANTOM_L1_M,
     PHANTOM_L2_M,
     PHANTOM_PREMIUM_1_5,
@@ -23,6 +26,7 @@ from telesurg.kinematics import (
     load_slave,
     master_q_from_device_angles,
     master_q_from_stylus_pose,
+    master_q_from_stylus_pose_into,
     rotation_angle,
     rotation_x,
     rotation_y,
@@ -201,9 +205,52 @@ def test_master_closed_form_ik_round_trips(master: RobotModel) -> None:
         np.testing.assert_allclose(master_q_from_stylus_pose(position, rotation), q, atol=1e-9)
 
 
+def _textbook_master_ik(p: np.ndarray, rot: np.ndarray, l1: float, l2: float) -> np.ndarray:
+    """Cavusoglu et al. (2002) with rotation matrices: the oracle of the compiled closed form."""
+    x, y, z = p[0], p[1] - l2, p[2] + l1
+    r = np.hypot(x, z)
+    theta0 = np.arctan2(-x, z)
+    beta = -np.arccos((r * r + y * y - l1 * l1 - l2 * l2) / (2.0 * l1 * l2))
+    theta1 = np.arctan2(y, r) - np.arctan2(l2 * np.sin(beta), l1 + l2 * np.cos(beta))
+    theta2 = beta + 0.5 * np.pi
+    gimbal_base = rotation_y(-theta0) @ rotation_x(-(theta1 + theta2)) @ rotation_x(np.pi)
+    g = gimbal_base.T @ rot  # = Rx(theta3) Ry(theta4) Rz(theta5)
+    return np.array([theta0, theta1, theta2, np.arctan2(-g[1, 2], g[2, 2]), np.arcsin(g[0, 2]),
+                     np.arctan2(-g[0, 1], g[0, 0])])
+
+
+def test_compiled_master_ik_is_the_textbook_closed_form(master: RobotModel) -> None:
+    """The one compiled arithmetic (checked function, the stations' chain) against the matrix form."""
+    rng = np.random.default_rng(12)
+    q = np.empty(6)
+    for _ in range(200):
+        position, rotation = master.fk(master.random_q(rng))
+        expected = _textbook_master_ik(position, rotation, PHANTOM_L1_M, PHANTOM_L2_M)
+        pose_mm = np.eye(4)
+        pose_mm[:3, :3] = rotation
+        pose_mm[:3, 3] = 1e3 * position
+        assert master_q_from_stylus_pose_into(pose_mm, 1e-3, PHANTOM_L1_M, PHANTOM_L2_M, q) == MASTER_IK_OK
+        np.testing.assert_allclose(q, expected, atol=1e-12)
+        pose_m = np.eye(4)
+        pose_m[:3, :3] = rotation
+        pose_m[:3, 3] = position
+        master_q_from_stylus_pose_into(pose_m, 1.0, PHANTOM_L1_M, PHANTOM_L2_M, q)
+        np.testing.assert_array_equal(master_q_from_stylus_pose(position, rotation), q)  # the same arithmetic
+
+
 def test_master_closed_form_ik_rejects_unreachable_positions() -> None:
     with pytest.raises(ConfigError, match="reach"):
         master_q_from_stylus_pose([0.0, 0.17, 0.5], np.eye(3))
+    with pytest.raises(ConfigError, match="axis"):
+        master_q_from_stylus_pose([0.0, 0.1, -PHANTOM_L1_M], np.eye(3))
+    q = np.empty(6)
+    far = np.eye(4)
+    far[:3, 3] = [0.0, 0.17, 0.5]
+    assert master_q_from_stylus_pose_into(far, 1.0, PHANTOM_L1_M, PHANTOM_L2_M, q) == MASTER_IK_OUT_OF_REACH
+    assert np.all(np.isfinite(q))  # the nearest reachable elbow angle
+    on_axis = np.eye(4)
+    on_axis[:3, 3] = [0.0, 0.1, -PHANTOM_L1_M]
+    assert master_q_from_stylus_pose_into(on_axis, 1.0, PHANTOM_L1_M, PHANTOM_L2_M, q) == MASTER_IK_ON_AXIS
 
 
 def test_master_workspace_contains_the_documented_box(master: RobotModel) -> None:

@@ -47,6 +47,12 @@ from telesurg.kinematics._master import (
     master_q_from_device_angles,
     master_q_from_stylus_pose,
 )
+from telesurg.kinematics._master_kernel import (
+    MASTER_IK_OK,
+    MASTER_IK_ON_AXIS,
+    MASTER_IK_OUT_OF_REACH,
+    master_q_from_stylus_pose_into,
+)
 from telesurg.kinematics._pose import (
     check_rotation,
     invert_pose,
@@ -95,6 +101,10 @@ __all__ = [
     "load_master",
     "master_q_from_device_angles",
     "master_q_from_stylus_pose",
+    "MASTER_IK_OK",
+    "MASTER_IK_ON_AXIS",
+    "MASTER_IK_OUT_OF_REACH",
+    "master_q_from_stylus_pose_into",
     # slave
     "SLAVE_ARM_JOINTS",
     "SLAVE_FLANGE_FRAME",

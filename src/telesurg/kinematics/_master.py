@@ -22,13 +22,17 @@ device angles (``t3`` is link 2's absolute angle from the vertical).
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from telesurg.errors import ConfigError
+from telesurg.kinematics._master_kernel import (
+    MASTER_IK_OK,
+    MASTER_IK_ON_AXIS,
+    master_q_from_stylus_pose_into,
+)
 from telesurg.kinematics._pose import check_rotation
 from telesurg.kinematics._robot import RobotModel, urdf_xml
 
@@ -58,9 +62,6 @@ MASTER_TOOL_FRAME = "stylus"
 MASTER_GIMBAL_BASE_FRAME = "gimbal_base"
 """Gimbal base frame (fixed to link 2 at the gimbal centre)."""
 
-# Frame of the gimbal base in the base frame is Ry(-theta0) Rx(-t3) Rx(pi), with
-# t3 = theta1 + theta2 the absolute angle of link 2; see the URDF.
-_GIMBAL_MOUNT = np.diag([1.0, -1.0, -1.0])  # Rx(pi)
 
 
 @dataclass(frozen=True)
@@ -171,29 +172,16 @@ def master_q_from_stylus_pose(
     p = np.array(position_m, dtype=float)
     if p.shape != (3,) or not np.all(np.isfinite(p)):
         raise ConfigError(f"position_m must be 3 finite numbers; found {position_m!r}")
-    rot = check_rotation(rotation, "rotation")
-    # Shoulder at (0, l2, -l1); horizontal radius r and height h of the gimbal centre.
-    x, y, z = p[0], p[1] - l2_m, p[2] + l1_m
-    r = math.hypot(x, z)
-    if r < 1e-9:
+    pose = np.eye(4)
+    pose[:3, :3] = check_rotation(rotation, "rotation")
+    pose[:3, 3] = p
+    q = np.empty(6)
+    status = master_q_from_stylus_pose_into(pose, 1.0, float(l1_m), float(l2_m), q)
+    if status == MASTER_IK_ON_AXIS:
         raise ConfigError("the gimbal centre is on the base yaw axis: theta0 is undefined")
-    theta0 = math.atan2(-x, z)
-    dist2 = r * r + y * y
-    cos_beta = (dist2 - l1_m * l1_m - l2_m * l2_m) / (2.0 * l1_m * l2_m)
-    if not -1.0 <= cos_beta <= 1.0:
+    if status != MASTER_IK_OK:
         raise ConfigError(
             f"position {p.tolist()} m is out of the master arm's reach "
             f"({abs(l1_m - l2_m):.3f} to {l1_m + l2_m:.3f} m from the shoulder)"
         )
-    beta = -math.acos(cos_beta)  # link 2 relative to link 1, folded downwards
-    theta1 = math.atan2(y, r) - math.atan2(l2_m * math.sin(beta), l1_m + l2_m * math.cos(beta))
-    theta2 = beta + 0.5 * math.pi  # serial elbow angle, 0 in the home pose
-    t3 = theta1 + theta2
-    c0, s0, c3, s3 = math.cos(theta0), math.sin(theta0), math.cos(t3), math.sin(t3)
-    ry = np.array([[c0, 0.0, -s0], [0.0, 1.0, 0.0], [s0, 0.0, c0]])  # Ry(-theta0)
-    rx = np.array([[1.0, 0.0, 0.0], [0.0, c3, s3], [0.0, -s3, c3]])  # Rx(-t3)
-    gimbal = (ry @ rx @ _GIMBAL_MOUNT).T @ rot  # = Rx(theta3) Ry(theta4) Rz(theta5)
-    theta4 = math.asin(max(-1.0, min(1.0, gimbal[0, 2])))
-    theta3 = math.atan2(-gimbal[1, 2], gimbal[2, 2])
-    theta5 = math.atan2(-gimbal[0, 1], gimbal[0, 0])
-    return np.array([theta0, theta1, theta2, theta3, theta4, theta5])
+    return q

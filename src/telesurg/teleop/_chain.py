@@ -3,7 +3,10 @@
 Every kernel is a few dozen flops on small arrays; numba removes the Python
 overhead (numpy on 3x3 arrays costs microseconds a call).  They call only
 kernels of this module: numba's on-disk cache does not notice edits to a
-kernel of another module that a cached kernel calls.
+kernel of another module that a cached kernel calls.  So the PHANToM's joints
+are not computed here: the stations call
+:func:`telesurg.kinematics.master_q_from_stylus_pose_into` (the one
+compiled form of the master's inverse kinematics) next to these kernels.
 
 Frames and units (see :class:`telesurg.kinematics.MasterSlaveMapping`):
 ``m2p`` (3, 3) takes master-base axes to port axes; ``m_ref`` (3,) is the
@@ -37,7 +40,6 @@ __all__ = [
     "device_from_port",
     "geometry",
     "home_rotation",
-    "master_ik",
     "pack_geometry",
     "renderer_input",
     "slave_target",
@@ -48,9 +50,10 @@ __all__ = [
 # Layout of the geometry vector (see pack_geometry).
 G_PORT_R, G_PORT_T, G_M2P, G_M_REF, G_REF_TIP, G_MS, G_L1, G_L2, G_R_HOME = 0, 9, 12, 21, 24, 27, 28, 29, 30
 N_GEO = 39
-# Layout of slave_target's output buffer: tool position, rotation, secondary target (8), master joints.
-T_POSITION, T_ROTATION, T_SECONDARY, T_MASTER_Q = 0, 3, 12, 20
-N_TARGET = 26
+# Layout of slave_target's output buffer: tool position, rotation, secondary target (8), the master's
+# stylus pose the command maps back to ((3, 4), m), master joints.
+T_POSITION, T_ROTATION, T_SECONDARY, T_MASTER_POSE, T_MASTER_Q = 0, 3, 12, 20, 32
+N_TARGET = 38
 
 
 def pack_geometry(port_in_slave_base: np.ndarray, master2port: np.ndarray, master_reference_m: np.ndarray,
@@ -88,58 +91,6 @@ def geometry(mapping: Any) -> np.ndarray:
     return pack_geometry(mapping.port_in_slave_base, mapping.master2port, mapping.master_reference_m,
                          mapping.reference_tip_in_port_m, float(mapping.motion_scale), home_rotation(),
                          PHANTOM_L1_M, PHANTOM_L2_M)
-
-
-@njit(cache=True, nogil=True)
-def master_ik(p0: float, p1: float, p2: float, rot: np.ndarray, l1: float, l2: float,
-              q_m: np.ndarray) -> bool:  # pragma: no cover - compiled
-    """PHANToM joints ``q_m`` (6,) from the stylus pose (gimbal centre ``p``, m; ``rot`` (3, 3)).
-
-    The closed form of :func:`telesurg.kinematics.master_q_from_stylus_pose`
-    (Cavusoglu et al. 2002; see ``kinematics/_master.py``).  False if the
-    position is out of reach (the joints are then those of the nearest
-    reachable elbow angle).
-    """
-    x = p0
-    y = p1 - l2
-    z = p2 + l1
-    r = math.hypot(x, z)
-    ok = r > 1e-9
-    theta0 = math.atan2(-x, z)
-    cos_beta = (r * r + y * y - l1 * l1 - l2 * l2) / (2.0 * l1 * l2)
-    if cos_beta > 1.0 or cos_beta < -1.0:
-        ok = False
-        cos_beta = min(1.0, max(-1.0, cos_beta))
-    beta = -math.acos(cos_beta)
-    theta1 = math.atan2(y, r) - math.atan2(l2 * math.sin(beta), l1 + l2 * math.cos(beta))
-    theta2 = beta + 0.5 * math.pi
-    t3 = theta1 + theta2
-    c0 = math.cos(theta0)
-    s0 = math.sin(theta0)
-    c3 = math.cos(t3)
-    s3 = math.sin(t3)
-    # base = Ry(-theta0) Rx(-t3) Rx(pi); gimbal = base^T rot.
-    b00 = c0
-    b01 = -(s0 * s3)
-    b02 = -(-s0 * c3)
-    b10 = 0.0
-    b11 = -c3
-    b12 = -s3
-    b20 = s0
-    b21 = c0 * s3
-    b22 = -(c0 * c3)
-    g02 = b00 * rot[0, 2] + b10 * rot[1, 2] + b20 * rot[2, 2]
-    g12 = b01 * rot[0, 2] + b11 * rot[1, 2] + b21 * rot[2, 2]
-    g22 = b02 * rot[0, 2] + b12 * rot[1, 2] + b22 * rot[2, 2]
-    g00 = b00 * rot[0, 0] + b10 * rot[1, 0] + b20 * rot[2, 0]
-    g01 = b00 * rot[0, 1] + b10 * rot[1, 1] + b20 * rot[2, 1]
-    q_m[0] = theta0
-    q_m[1] = theta1
-    q_m[2] = theta2
-    q_m[4] = math.asin(max(-1.0, min(1.0, g02)))
-    q_m[3] = math.atan2(-g12, g22)
-    q_m[5] = math.atan2(-g01, g00)
-    return ok
 
 
 @njit(cache=True, nogil=True)
@@ -199,23 +150,22 @@ def _rot_from_quat(w: float, x: float, y: float, z: float, r: np.ndarray) -> Non
 
 
 @njit(cache=True, nogil=True)
-def command_from_stylus(pose: np.ndarray, geo: np.ndarray, out: np.ndarray) -> bool:  # pragma: no cover - compiled
-    """The master's half of the chain: stylus pose -> master joints -> mapped tool-tip command.
+def command_from_stylus(pose: np.ndarray, geo: np.ndarray, out: np.ndarray) -> None:  # pragma: no cover - compiled
+    """The master's half of the chain: stylus pose and master joints -> mapped tool-tip command.
 
-    ``pose`` (4, 4): the stylus in the master base, mm.  Writes ``out`` (14,):
-    ``out[0:8]`` the wire's ``COMMAND`` floats -- tool-tip position in the
-    port frame, mm (``ms m2p (p - m_ref) + ref_tip``, section 2.5),
-    orientation ``m2p R`` as a unit quaternion ``(w, x, y, z)``, the master's
-    wrist roll ``q_m[5]`` (rad) -- and ``out[8:14]`` the master joints
-    ``q_m``.  False if out of reach.
+    ``pose`` (4, 4): the stylus in the master base, mm; ``out[8:14]`` must
+    hold its master joints ``q_m``
+    (:func:`~telesurg.kinematics.master_q_from_stylus_pose_into`).  Writes
+    ``out[0:8]``, the wire's ``COMMAND`` floats: tool-tip position in the port
+    frame, mm (``ms m2p (p - m_ref) + ref_tip``, section 2.5), orientation
+    ``m2p R`` as a unit quaternion ``(w, x, y, z)``, the master's wrist roll
+    ``q_m[5]`` (rad).
     """
     m2p = geo[G_M2P : G_M2P + 9].reshape((3, 3))
     p0 = 1e-3 * pose[0, 3]
     p1 = 1e-3 * pose[1, 3]
     p2 = 1e-3 * pose[2, 3]
     rot = pose[:3, :3]
-    q_m = out[8:14]
-    ok = master_ik(p0, p1, p2, rot, geo[G_L1], geo[G_L2], q_m)
     d0 = p0 - geo[G_M_REF]
     d1 = p1 - geo[G_M_REF + 1]
     d2 = p2 - geo[G_M_REF + 2]
@@ -226,25 +176,21 @@ def command_from_stylus(pose: np.ndarray, geo: np.ndarray, out: np.ndarray) -> b
         for j in range(3):
             rp[i, j] = m2p[i, 0] * rot[0, j] + m2p[i, 1] * rot[1, j] + m2p[i, 2] * rot[2, j]
     _quat_from_rot(rp, out, 3)
-    out[7] = q_m[5]
-    return ok
+    out[7] = out[13]
 
 
 @njit(cache=True, nogil=True)
-def slave_target(x: float, y: float, z: float, qw: float, qx: float, qy: float, qz: float, roll: float,
-                 geo: np.ndarray, buf: np.ndarray) -> bool:  # pragma: no cover - compiled
-    """The slave's half: a ``COMMAND`` -> the DLS IK's primary target and null-space joint target.
+def slave_target(x: float, y: float, z: float, qw: float, qx: float, qy: float, qz: float,
+                 geo: np.ndarray, buf: np.ndarray) -> None:  # pragma: no cover - compiled
+    """The slave's half: a ``COMMAND`` -> the DLS IK's primary target and the master pose it maps back to.
 
-    ``x, y, z, qw, qx, qy, qz, roll``: the command's floats (position mm,
-    quaternion, roll rad).  Writes into ``buf`` (``N_TARGET``,; layout
-    ``T_*``): the tool pose in the slave base -- position (3,, m) at
-    ``T_POSITION``, rotation (3x3, row-major) at ``T_ROTATION`` -- and the
-    wrist entries ``5:8`` of the secondary target (8,) at ``T_SECONDARY``:
-    the master's wrist angles (pitch, yaw: the PHANToM's closed-form joints
-    of the stylus pose the command maps back to; roll: the command's
-    ``roll_rad``), the paper's joint mapping; the other entries are left as
-    they are.  The master joints of that pose go to ``T_MASTER_Q`` (6,).
-    False if that master pose is out of the PHANToM's reach.
+    ``x, y, z, qw, qx, qy, qz``: the command's pose floats (position mm,
+    quaternion).  Writes into ``buf`` (``N_TARGET``,; layout ``T_*``): the
+    tool pose in the slave base -- position (3,, m) at ``T_POSITION``,
+    rotation (3x3, row-major) at ``T_ROTATION`` -- and the stylus pose this
+    command maps back to (the inverse of section 2.5's mapping; (3, 4)
+    row-major, m) at ``T_MASTER_POSE``, whose PHANToM joints give the wrist
+    entries of the secondary target (see :class:`~telesurg.teleop.SlaveStation`).
     """
     port_r = geo[G_PORT_R : G_PORT_R + 9].reshape((3, 3))
     m2p = geo[G_M2P : G_M2P + 9].reshape((3, 3))
@@ -262,19 +208,12 @@ def slave_target(x: float, y: float, z: float, qw: float, qx: float, qy: float, 
     e0 = (t0 - geo[G_REF_TIP]) / ms
     e1 = (t1 - geo[G_REF_TIP + 1]) / ms
     e2 = (t2 - geo[G_REF_TIP + 2]) / ms
-    p0 = geo[G_M_REF] + m2p[0, 0] * e0 + m2p[1, 0] * e1 + m2p[2, 0] * e2
-    p1 = geo[G_M_REF + 1] + m2p[0, 1] * e0 + m2p[1, 1] * e1 + m2p[2, 1] * e2
-    p2 = geo[G_M_REF + 2] + m2p[0, 2] * e0 + m2p[1, 2] * e1 + m2p[2, 2] * e2
-    rm = np.empty((3, 3))
+    buf[T_MASTER_POSE + 3] = geo[G_M_REF] + m2p[0, 0] * e0 + m2p[1, 0] * e1 + m2p[2, 0] * e2
+    buf[T_MASTER_POSE + 7] = geo[G_M_REF + 1] + m2p[0, 1] * e0 + m2p[1, 1] * e1 + m2p[2, 1] * e2
+    buf[T_MASTER_POSE + 11] = geo[G_M_REF + 2] + m2p[0, 2] * e0 + m2p[1, 2] * e1 + m2p[2, 2] * e2
     for i in range(3):
         for j in range(3):
-            rm[i, j] = m2p[0, i] * rp[0, j] + m2p[1, i] * rp[1, j] + m2p[2, i] * rp[2, j]
-    q_m = buf[T_MASTER_Q : T_MASTER_Q + 6]
-    ok = master_ik(p0, p1, p2, rm, geo[G_L1], geo[G_L2], q_m)
-    buf[T_SECONDARY + 5] = q_m[3]
-    buf[T_SECONDARY + 6] = q_m[4]
-    buf[T_SECONDARY + 7] = roll
-    return ok
+            buf[T_MASTER_POSE + 4 * i + j] = m2p[0, i] * rp[0, j] + m2p[1, i] * rp[1, j] + m2p[2, i] * rp[2, j]
 
 
 @njit(cache=True, nogil=True)

@@ -391,6 +391,7 @@ class ClosedLoop:
             Slave tool target, slave base frame.
         rotation : ndarray, shape (3, 3)
         """
+        from telesurg.kinematics import PHANTOM_L1_M, PHANTOM_L2_M, master_q_from_stylus_pose_into
         from telesurg.link import Button, Command
         from telesurg.teleop import _chain
 
@@ -401,8 +402,9 @@ class ClosedLoop:
         pose = np.eye(4)
         _chain.stylus_state(h[0], h[1], h[2], 0.0, 0.0, 0.0, float(roll_rad), 0.0, geo, pose, np.zeros(6))
         out = np.zeros(14)
-        if not _chain.command_from_stylus(pose, geo, out):
+        if master_q_from_stylus_pose_into(pose, 1e-3, PHANTOM_L1_M, PHANTOM_L2_M, out[8:14]) != 0:
             raise ConfigError(f"hand position {h.tolist()} mm is out of the master's reach")
+        _chain.command_from_stylus(pose, geo, out)
         x, y, z, qw, qx, qy, qz, roll = out[:8].tolist()
         command = Command(x, y, z, qw, qx, qy, qz, roll, int(Button.ENABLE))
         position, rotation, _ = self.slave_station.targets(command)

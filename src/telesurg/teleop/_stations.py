@@ -160,6 +160,7 @@ class MasterStation:
             N_IN,
             N_OUT,
         )
+        from telesurg.kinematics import PHANTOM_L1_M, PHANTOM_L2_M, master_q_from_stylus_pose_into
         from telesurg.teleop import _chain
 
         if not isinstance(device, MasterDevice):
@@ -194,12 +195,16 @@ class MasterStation:
         self._fbuf = np.zeros(3)
         self._aux = np.zeros(1)
         self._command_kernel = _chain.command_from_stylus
+        self._master_ik = master_q_from_stylus_pose_into
+        self._links = (PHANTOM_L1_M, PHANTOM_L2_M)
+        self._cmd_q = self._cmd[8:14]  # the master joints, which the command's roll is read from
         self._input = _chain.renderer_input
         self._to_device = _chain.device_from_port
         for differentiate in (False, True):
             self._input(0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, np.eye(4), np.zeros(6), differentiate,
                         self.dt_s, self._geo, self._inp)
         self._to_device(self._out, self._geo, self._force)
+        self._master_ik(np.eye(4), 1e-3, PHANTOM_L1_M, PHANTOM_L2_M, self._cmd_q)
         self._command_kernel(np.eye(4), self._geo, self._cmd)
         self._clear()
 
@@ -340,7 +345,10 @@ class MasterStation:
 
     def _command(self) -> Command:
         c = self._cmd
-        self.reachable = self._command_kernel(self.device.measured_cp(), self._geo, c)
+        pose = self.device.measured_cp()
+        l1, l2 = self._links
+        self.reachable = self._master_ik(pose, 1e-3, l1, l2, self._cmd_q) == 0
+        self._command_kernel(pose, self._geo, c)
         x, y, z, qw, qx, qy, qz, roll = c[:8].tolist()
         self._cmd_z = z
         return _new(Command, (x, y, z, qw, qx, qy, qz, roll, _ENABLE))
@@ -394,7 +402,12 @@ class SlaveStation:
     def __init__(self, device: SlaveDevice, ik: DampedLeastSquaresIK, *, mapping: MasterSlaveMapping | None = None,
                  position_predictor: Any = None, contact_force_N: float = 0.0,
                  start_ik: DampedLeastSquaresIK | None = None, supervisor: Any = None) -> None:
-        from telesurg.kinematics import DampedLeastSquaresIK
+        from telesurg.kinematics import (
+            PHANTOM_L1_M,
+            PHANTOM_L2_M,
+            DampedLeastSquaresIK,
+            master_q_from_stylus_pose_into,
+        )
         from telesurg.teleop import _chain
 
         if not isinstance(device, SlaveDevice):
@@ -428,6 +441,10 @@ class SlaveStation:
         self._tgt_p = self._tbuf[_chain.T_POSITION : _chain.T_POSITION + 3]
         self._tgt_r = self._tbuf[_chain.T_ROTATION : _chain.T_ROTATION + 9].reshape(3, 3)
         self._q_sec = self._tbuf[_chain.T_SECONDARY : _chain.T_SECONDARY + 8]
+        self._master_pose = self._tbuf[_chain.T_MASTER_POSE : _chain.T_MASTER_POSE + 12].reshape(3, 4)
+        self._q_master = self._tbuf[_chain.T_MASTER_Q : _chain.T_MASTER_Q + 6]
+        self._master_ik = master_q_from_stylus_pose_into
+        self._links = (PHANTOM_L1_M, PHANTOM_L2_M)
         if ik.rest_q.shape != (8,):
             raise ConfigError(f"ik must solve for the 8-DOF slave, found {ik.rest_q.shape[0]} joints")
         self._q_sec[:] = ik.rest_q
@@ -446,7 +463,18 @@ class SlaveStation:
         self.followed_mm = (0.0, 0.0, 0.0)
 
     def _targets(self, x: float, y: float, z: float, qw: float, qx: float, qy: float, qz: float, roll: float) -> bool:
-        return bool(self._target(x, y, z, qw, qx, qy, qz, roll, self._geo, self._tbuf))
+        """The IK's targets of a command into the target buffer: the tool pose, and the wrist of the
+        secondary target (the paper's joint mapping: the master's pitch and yaw of the stylus pose the
+        command maps back to, the command's roll).  False if that master pose is out of the PHANToM's reach."""
+        self._target(x, y, z, qw, qx, qy, qz, self._geo, self._tbuf)
+        l1, l2 = self._links
+        qm = self._q_master
+        ok = self._master_ik(self._master_pose, 1.0, l1, l2, qm) == 0
+        qs = self._q_sec
+        qs[5] = qm[3]
+        qs[6] = qm[4]
+        qs[7] = roll
+        return ok
 
     def targets(self, command: Command) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
         """The IK's targets for ``command``: tool position (3,) and rotation (3, 3) in the slave base, and
@@ -545,7 +573,7 @@ class SlaveStation:
             self._safety = int(out.state)
             buttons = _ENABLE  # the supervisor's target is servoed in every state (a hold is a target)
         if not self._fault and buttons & _ENABLE and not buttons & _CLUTCH:
-            self._target(x, y, z, qw, qx, qy, qz, roll, self._geo, self._tbuf)
+            self._targets(x, y, z, qw, qx, qy, qz, roll)
             res = self._solve(self._tgt_p, self._tgt_r, self._q, self._q_sec)
             self._q = res.q
             self.ik_converged = res.converged
