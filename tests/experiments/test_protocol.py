@@ -8,7 +8,8 @@ import pytest
 from telesurg.channel import BernoulliLoss, GilbertElliottLoss
 from telesurg.errors import ConfigError
 from telesurg.experiments import Cell, DelayConfig, TransmissionConfig
-from telesurg.experiments._protocol import PrepareTask, parse_loss_model, prepare_seed
+from telesurg.experiments._loss_models import parse_loss_model
+from telesurg.experiments._prepare import PrepareTask, prepare_seed
 
 
 def test_full_grid_is_the_issues_grid() -> None:
@@ -43,7 +44,7 @@ def test_cell_channels() -> None:
 @pytest.mark.parametrize(
     ("kwargs", "message"),
     [
-        ({"error": 1.5, "loss": 0.1, "mode": "bitflip", "loss_model": "bernoulli"}, "rate in"),
+        ({"error": 1.5, "loss": 0.1, "mode": "bitflip", "loss_model": "bernoulli"}, "probability in"),
         ({"error": 0.1, "loss": 0.1, "mode": "none", "loss_model": "bernoulli"}, "mode 'none'"),
         ({"error": 0.1, "loss": 0.1, "mode": "bitflip", "loss_model": "bursty"}, "loss model"),
     ],
@@ -76,7 +77,7 @@ def test_a_seed_depends_only_on_its_task() -> None:
 
 def test_handshake_fixes_only_the_first_tick() -> None:
     from telesurg.channel import ChannelConfig, Corruption, impair
-    from telesurg.experiments._protocol import with_handshake
+    from telesurg.experiments._cell import with_handshake
 
     truth = np.cumsum(np.full((500, 3), 0.1), axis=0)
     cfg = ChannelConfig(loss=BernoulliLoss(0.3), corruption=Corruption(0.5, "bitflip"))
@@ -95,16 +96,11 @@ def test_damping_stage_keeps_the_average_case_and_never_loses_in_bursts(held_out
     is no worse in bursts than the stage-1 (undamped) setting it started from."""
     import functools
 
-    from telesurg.experiments._protocol import (
-        DAMPING_LOSS_MODEL,
-        DAMPING_TOLERANCE,
-        GRIDS,
-        Protocol,
-        _impair_with_handshake,
-        _rng,
-        _tune_damping,
-    )
+    from telesurg.experiments._cell import impair_with_handshake
+    from telesurg.experiments._grids import DAMPING_LOSS_MODEL, DAMPING_TOLERANCE, GRIDS
+    from telesurg.experiments._protocol import Protocol, stream_rng
     from telesurg.experiments._streams import streams_from_demo
+    from telesurg.experiments._tuning import tune_damping
     from telesurg.predict import GatedKalmanPredictor, tune
 
     truths = [streams_from_demo(d)["position"].truth for d in held_out_demos[:2]]
@@ -112,13 +108,13 @@ def test_damping_stage_keeps_the_average_case_and_never_loses_in_bursts(held_out
     cell = Cell(0.12, 0.10, "noise", "bernoulli")
     pr = Protocol(base_seed=5)
     grid = GRIDS["full"]["position"]["ekf_gated_damping"]
-    best = _tune_damping(pr, 0, 0, 1, "ekf_gated", dict(stage1), grid, truths, cell, "position", 1e-3)
+    best = tune_damping(pr, 0, 0, 1, "ekf_gated", dict(stage1), grid, truths, cell, "position", 1e-3)
     assert set(best) == {"q", "r", "gate", "tau_s"} and best["r"] == 1e-3 and best["gate"] == 5.0
 
     def score(params: dict, c: int, loss_model: str) -> float:
         channel = Cell(0.12, 0.10, "noise", loss_model).channel("position", 0.0, 1e-3)
-        res = tune(functools.partial(GatedKalmanPredictor, model="cv"), truths, _impair_with_handshake(channel),
-                   {k: [v] for k, v in params.items()}, _rng(5, 0, 6, 0, 1, c), period_s=1e-3)
+        res = tune(functools.partial(GatedKalmanPredictor, model="cv"), truths, impair_with_handshake(channel),
+                   {k: [v] for k, v in params.items()}, stream_rng(5, 0, 6, 0, 1, c), period_s=1e-3)
         return res.score
 
     ref = {**stage1, "tau_s": None}

@@ -29,10 +29,11 @@ from telesurg.experiments._assistance import (
     plan_study,
 )
 from telesurg.experiments._assistance import run as run_assistance
+from telesurg.experiments._cell import Cell
 from telesurg.experiments._delay import DelayConfig, DelayResult
 from telesurg.experiments._delay import run as run_delay
 from telesurg.experiments._exec import DaskExecutor, Executor, ProcessExecutor, SerialExecutor, make_executor
-from telesurg.experiments._protocol import PREDICTORS, REFERENCE, Cell
+from telesurg.experiments._predictors import PREDICTORS, REFERENCE
 from telesurg.experiments._replay import REPLAY_PARAMS, replay
 from telesurg.experiments._stats import MeanCI, PairedDifference, mean_ci, paired_difference
 from telesurg.experiments._streams import STREAM_KINDS, Breakthrough, Stream, streams_from_demo

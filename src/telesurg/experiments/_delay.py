@@ -26,8 +26,10 @@ import numpy as np
 
 from telesurg.data import DemoSet
 from telesurg.errors import ConfigError
+from telesurg.experiments._cell import Cell
 from telesurg.experiments._exec import Executor
-from telesurg.experiments._protocol import OPERATORS, PREDICTORS, REFERENCE, Cell, Protocol
+from telesurg.experiments._predictors import PREDICTORS, REFERENCE
+from telesurg.experiments._protocol import OPERATORS, Protocol
 from telesurg.experiments._results import RawScores, run_record, run_record_from_dict, summarise_cell
 from telesurg.experiments._streams import STREAM_KINDS
 from telesurg.experiments._sweep import ProgressFn, base_seed_from, code_fingerprint, sweep

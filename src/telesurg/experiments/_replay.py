@@ -22,7 +22,8 @@ import numpy as np
 
 from telesurg.data import DemoSet
 from telesurg.errors import ConfigError
-from telesurg.experiments._protocol import PREDICTORS, Cell, build_predictor, with_handshake
+from telesurg.experiments._cell import Cell, with_handshake
+from telesurg.experiments._predictors import PREDICTORS, build_predictor
 from telesurg.experiments._streams import STREAM_KINDS, streams_from_demo
 from telesurg.model import ExpertModel
 from telesurg.predict import run_stream

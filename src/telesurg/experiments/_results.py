@@ -15,7 +15,9 @@ from typing import Any
 import numpy as np
 
 from telesurg.errors import ConfigError
-from telesurg.experiments._protocol import REFERENCE, Cell, CellsOutput
+from telesurg.experiments._cell import Cell
+from telesurg.experiments._predictors import REFERENCE
+from telesurg.experiments._run_cells import CellsOutput
 from telesurg.experiments._stats import mean_ci, paired_difference
 
 __all__ = ["RawScores", "UNITS", "collect", "run_record", "run_record_from_dict", "summarise_cell",

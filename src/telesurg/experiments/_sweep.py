@@ -1,8 +1,8 @@
 """Run a grid of cells over seeds in two phases on any executor.
 
-Phase 1, one task per seed (:func:`~telesurg.experiments._protocol.prepare_seed`):
+Phase 1, one task per seed (:func:`~telesurg.experiments._prepare.prepare_seed`):
 data, the model fit (once per seed) and the baselines' tuning.  Phase 2, one
-task per (seed, stream kind, operator) (:func:`~telesurg.experiments._protocol.run_cells`):
+task per (seed, stream kind, operator) (:func:`~telesurg.experiments._run_cells.run_cells`):
 every cell of the grid for that stream.  Results are put back in task order,
 so the outcome does not depend on the executor.
 """
@@ -18,9 +18,12 @@ import numpy as np
 
 from telesurg.data import DemoSet
 from telesurg.errors import ConfigError
+from telesurg.experiments._cell import Cell
 from telesurg.experiments._exec import Executor, SerialExecutor
-from telesurg.experiments._protocol import Cell, CellsTask, Prepared, PrepareTask, Protocol, prepare_seed, run_cells
+from telesurg.experiments._prepare import Prepared, PrepareTask, prepare_seed
+from telesurg.experiments._protocol import Protocol
 from telesurg.experiments._results import RawScores, collect
+from telesurg.experiments._run_cells import CellsTask, run_cells
 from telesurg.model import ExpertModel, model_to_dict
 
 __all__ = ["SweepOutput", "base_seed_from", "code_fingerprint", "sweep"]

@@ -29,17 +29,11 @@ import numpy as np
 
 from telesurg.data import DemoSet
 from telesurg.errors import ConfigError
+from telesurg.experiments._cell import MODES, Cell
 from telesurg.experiments._exec import Executor
-from telesurg.experiments._protocol import (
-    MODES,
-    OPERATORS,
-    PAPER_EKF,
-    PREDICTORS,
-    REFERENCE,
-    Cell,
-    Protocol,
-    parse_loss_model,
-)
+from telesurg.experiments._loss_models import parse_loss_model
+from telesurg.experiments._predictors import PAPER_EKF, PREDICTORS, REFERENCE
+from telesurg.experiments._protocol import OPERATORS, Protocol
 from telesurg.experiments._results import RawScores, run_record, run_record_from_dict, summarise_cell
 from telesurg.experiments._streams import STREAM_KINDS
 from telesurg.experiments._sweep import ProgressFn, base_seed_from, code_fingerprint, sweep
@@ -76,7 +70,7 @@ class TransmissionConfig:
     losses : tuple of float
         Loss rates.
     modes : tuple of {"bitflip", "noise"}
-        Corruption modes (see :mod:`telesurg.experiments._protocol` for sizes).
+        Corruption modes (see :mod:`telesurg.experiments._cell` for sizes).
     loss_models : tuple of str
         ``"bernoulli"``, ``"ge<ms>"`` (Gilbert-Elliott bursts of that mean at
         the same overall loss), ``"outage<ms>"`` (Bernoulli loss plus one

@@ -1,0 +1,172 @@
+"""One channel condition of an experiment grid (:class:`Cell`), and the stream every predictor of it receives.
+
+Transmission-error sizes
+------------------------
+``bitflip`` flips one random bit of one field's float32 encoding (huge
+values, NaN and Inf happen).  ``noise`` adds a gross error of uniform size
+in 10-50 mm to one position field, or 10-50 N to one force field, with a
+random sign (:class:`telesurg.channel.Corruption` defaults,
+``noise_scale=1`` in the stream's units).
+
+The handshake
+-------------
+Tick 0 is the session's handshake: every predictor starts from the true
+first sample (:func:`with_handshake`).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass, replace
+
+import numpy as np
+
+from telesurg._validation import choice, non_negative, probability
+from telesurg.channel import (
+    BernoulliLoss,
+    ChannelConfig,
+    Corruption,
+    Delay,
+    GilbertElliottLoss,
+    ImpairedStream,
+    Outage,
+    impair,
+)
+from telesurg.errors import ConfigError
+from telesurg.experiments._loss_models import parse_loss_model
+
+__all__ = ["MODES", "NOISE_RANGE", "Cell", "impair_with_handshake", "with_handshake"]
+
+#: Corruption modes; ``"none"`` marks an error-free cell.
+MODES: tuple[str, ...] = ("bitflip", "noise", "none")
+#: ``"noise"`` error size, in the stream's units (mm or N): uniform in [lo, hi], random sign.
+NOISE_RANGE: tuple[float, float] = (10.0, 50.0)
+
+
+@dataclass(frozen=True)
+class Cell:
+    """One channel condition of an experiment grid.
+
+    Parameters
+    ----------
+    error : float
+        Fraction of delivered packets corrupted, in [0, 1].
+    loss : float
+        Loss rate in [0, 1] (overall, for Gilbert-Elliott; the background
+        Bernoulli rate, for an outage cell).
+    mode : {"bitflip", "noise", "none"}
+        Corruption mode (``"none"`` iff ``error == 0``).
+    loss_model : str
+        See :func:`~telesurg.experiments._loss_models.parse_loss_model`.
+    delay_ms : float, default 0
+        One-way delay, milliseconds (>= 0).
+    jitter : float, default 0
+        Normal jitter's standard deviation as a fraction of the delay (>= 0).
+
+    Raises
+    ------
+    ConfigError
+        On a value outside those ranges.
+    """
+
+    error: float
+    loss: float
+    mode: str
+    loss_model: str
+    delay_ms: float = 0.0
+    jitter: float = 0.0
+
+    def __post_init__(self) -> None:
+        probability("Cell", "error", self.error)
+        probability("Cell", "loss", self.loss)
+        choice("Cell", "mode", self.mode, MODES)
+        if (self.mode == "none") != (self.error == 0.0):
+            raise ConfigError(f"Cell: mode 'none' goes with error 0 and only then, got {self.mode!r}, {self.error!r}")
+        parse_loss_model(self.loss_model)
+        non_negative("Cell", "delay_ms", self.delay_ms)
+        non_negative("Cell", "jitter", self.jitter)
+
+    @property
+    def tuning_mode(self) -> str:
+        """Which tuned parameters the cell uses."""
+        return self.mode
+
+    def to_dict(self) -> dict[str, object]:
+        """The cell's fields, as the result tables' first columns."""
+        return {"error": self.error, "loss": self.loss, "mode": self.mode, "loss_model": self.loss_model,
+                "delay_ms": self.delay_ms, "jitter": self.jitter}
+
+    def channel(self, kind: str, outage_start_s: float, period_s: float) -> ChannelConfig:
+        """The channel of this cell for one stream.
+
+        Parameters
+        ----------
+        kind : {"position", "force"}
+            The stream kind (the channel is the same for both; kept for the call sites' symmetry).
+        outage_start_s : float
+            Start of the outage of an ``outage<ms>`` cell, seconds (ignored otherwise).
+        period_s : float
+            The stream's sample period, seconds (sets the Gilbert-Elliott chain's step).
+
+        Returns
+        -------
+        ChannelConfig
+        """
+        lm, ms = parse_loss_model(self.loss_model)
+        outages: tuple[Outage, ...] = ()
+        if lm == "ge" and self.loss > 0.0:
+            loss: BernoulliLoss | GilbertElliottLoss = GilbertElliottLoss.from_loss_and_burst(
+                self.loss, burst_ms=ms, period_s=period_s)
+        else:
+            loss = BernoulliLoss(self.loss)
+        if lm == "outage":
+            outages = (Outage(outage_start_s, ms / 1e3),)
+        corruption = Corruption() if self.mode == "none" else Corruption(
+            self.error, self.mode, noise_scale=1.0, noise_lo=NOISE_RANGE[0], noise_hi=NOISE_RANGE[1])
+        d = self.delay_ms / 1e3
+        delay = Delay(d, jitter="normal", jitter_s=self.jitter * d) if d > 0 and self.jitter > 0 else Delay(d)
+        return ChannelConfig(loss=loss, outages=outages, corruption=corruption, delay=delay, period_s=period_s)
+
+
+def with_handshake(imp: ImpairedStream, truth: np.ndarray) -> ImpairedStream:
+    """The impaired stream with tick 0 carrying the true first sample (the handshake).
+
+    Parameters
+    ----------
+    imp : ImpairedStream
+        What the channel delivered.
+    truth : ndarray, shape (n, d)
+        The stream that was sent.
+
+    Returns
+    -------
+    ImpairedStream
+        A copy whose tick 0 arrived, uncorrupted, with the true value and
+        sequence number 0; the channel counts (``stats``) are left as drawn.
+
+    Notes
+    -----
+    Both ends agree on the start value when the session opens, so every
+    predictor starts from the truth (``run_stream``'s default start value is
+    the first usable received value): a corrupted first packet would otherwise
+    be rendered until a filter's jump recovery re-acquires the stream, an
+    artefact of the start-up and not of the channel.
+    """
+    received = imp.received.copy()
+    received[0] = truth[0]
+    arrived = imp.arrived.copy()
+    arrived[0] = True
+    corrupted = imp.corrupted.copy()
+    corrupted[0] = False
+    seq = imp.seq_at_tick.copy()
+    seq[0] = 0
+    return replace(imp, received=received, arrived=arrived, corrupted=corrupted, seq_at_tick=seq)
+
+
+def impair_with_handshake(config: ChannelConfig) -> Callable[[np.ndarray, np.random.Generator], ImpairedStream]:
+    """``impair_fn(stream, rng)`` for :func:`telesurg.predict.tune`: the channel ``config``, then the handshake."""
+
+    def impair_fn(stream: np.ndarray, rng: np.random.Generator) -> ImpairedStream:
+        return with_handshake(impair(stream, config, rng), stream)
+
+    return impair_fn
