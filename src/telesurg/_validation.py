@@ -21,6 +21,7 @@ import numpy as np
 from telesurg.errors import ConfigError
 
 __all__ = [
+    "at_least",
     "check_mapping",
     "check_name",
     "check_rng",
@@ -62,6 +63,14 @@ def non_negative(owner: str, name: str, value: object) -> float:
     x = real(owner, name, value)
     if x < 0.0:
         raise ConfigError(f"{_at(owner)}{name} must be >= 0, got {x!r}")
+    return x
+
+
+def at_least(owner: str, name: str, value: object, minimum: float) -> float:
+    """``value`` as a finite float >= ``minimum``."""
+    x = real(owner, name, value)
+    if x < minimum:
+        raise ConfigError(f"{_at(owner)}{name} must be >= {minimum:g}, got {x!r}")
     return x
 
 

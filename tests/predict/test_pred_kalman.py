@@ -258,3 +258,20 @@ def test_damped_cv_closed_form_matches_van_loan_on_both_sides_of_the_series_swit
     F, Q = kinematic_transition("cv", dt, tau_s=tau)
     np.testing.assert_allclose(F, F_ref, rtol=1e-10, atol=1e-300)  # expm itself loses digits at large h
     np.testing.assert_allclose(Q, (Q_ref + Q_ref.T) / 2, rtol=1e-9 if h > 1e-6 else 1e-6, atol=1e-300)
+
+
+@pytest.mark.parametrize("h", [1e-6, 1e-3, 0.3, 0.999, 1.0, 1.001, 3.0, 40.0])
+def test_singer_closed_form_matches_its_continuous_definition_on_both_sides_of_the_series_switch(h: float) -> None:
+    """The damped ca (Singer) model: F = expm(A dt), Q = integral of expm(A s) G G^T expm(A s)^T over [0, dt]."""
+    tau = 0.05
+    dt = h * tau
+    A = np.diag(np.ones(2), 1)
+    A[-1, -1] = -1.0 / tau
+    G = np.zeros(3)
+    G[-1] = 1.0
+    F, Q = kinematic_transition("ca", dt, tau_s=tau)
+    np.testing.assert_allclose(F, expm(A * dt), rtol=1e-12, atol=1e-300)
+    integrand = lambda s: expm(A * s) @ np.outer(G, G) @ expm(A * s).T  # noqa: E731
+    Q_num, _ = quad_vec(integrand, 0.0, dt, epsabs=0.0, epsrel=1e-13, limit=200)
+    np.testing.assert_allclose(Q, Q_num, rtol=1e-9 if h > 1e-4 else 1e-7, atol=1e-300)
+    np.testing.assert_array_equal(Q, Q.T)

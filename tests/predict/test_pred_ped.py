@@ -10,8 +10,7 @@ from telesurg.channel import BernoulliLoss, ChannelConfig, Corruption, impair
 from telesurg.data import DemoSet
 from telesurg.errors import ConfigError
 from telesurg.model import ExpertModel
-from telesurg.predict import run_stream
-from telesurg.predict._ped import PEDForcePredictor, PEDPositionPredictor
+from telesurg.predict import PEDForcePredictor, PEDPositionPredictor, run_stream
 
 
 def force_stream(demo) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -171,7 +170,7 @@ def test_position_expert_term_only_after_a_breakthrough_and_within_the_experts_d
 
 
 def test_boxes_cover_their_training_breakthroughs(expert_model: ExpertModel) -> None:
-    from telesurg.predict._ped import _puncture_boxes
+    from telesurg.predict._ped_force import _puncture_boxes
 
     p = expert_model.punctures_
     boxes = _puncture_boxes(p, 3.0, 0.99)
@@ -186,7 +185,7 @@ def test_a_drop_far_below_the_rupture_force_waits_for_a_second_sample(expert_mod
     """On a channel seen to corrupt 12% of the samples, a drop to the after-level while the layer holds far
     less than it ruptures at is most likely a corruption: rejected at once, but accepted when the next
     sample agrees.  (On a clean channel the same drop is more likely a breakthrough.)"""
-    from telesurg.predict._ped import _puncture_boxes
+    from telesurg.predict._ped_force import _puncture_boxes
 
     f, t, depth = force_stream(held_out_demos[3])
     box = min(_puncture_boxes(expert_model.punctures_, 3.0, 0.99), key=lambda b: b.centre[0])
@@ -225,7 +224,7 @@ def test_heavier_corruption_makes_the_breakthrough_test_stricter(expert_model: E
         bad[hit, 2] += 200.0  # rejected for sure, counted in the corruption rate
         pred = PEDForcePredictor(expert_model)
         out, acc = feed(pred, bad, t, depth)
-        verdicts.append((bool(acc[i, 2]), pred._n_rejected / max(pred._n_received, 1)))
+        verdicts.append((bool(acc[i, 2]), pred.n_rejected / max(pred.n_received, 1)))
         assert acc[i + 1, 2] and out[i + 1, 2] == f[i + 1, 2]  # at most one sample late
     assert verdicts[0][0]  # clean history: the breakthrough is rendered in its first sample
     assert verdicts[1][1] > verdicts[0][1] + 0.3
@@ -243,9 +242,9 @@ def test_position_consistency_guard_catches_gross_mismatch_only(expert_model: Ex
     for label, v_m in (("expert", v_e), ("far", v_e + 5.0 * s_e)):
         p = PEDPositionPredictor(expert_model, filter_params={"q": 1e5, "r": 1e-3})
         p.reset(np.zeros(3), 0.0)
-        assert not p._consistent  # nothing seen yet: no expert term
-        p._fz = 20.0
-        for _ in range(1000):  # 1 s of accepted samples at 15 mm depth
-            p._track_consistency(v_m, 15.0)
-        verdicts[label] = p._consistent
+        assert not p.consistent  # nothing seen yet: no expert term
+        for i in range(1, 1001):  # 1 s of exact samples at v_m, 15 mm deep (the contact moves along), 20 N
+            z = v_m * i * 1e-3
+            p.step(i * 1e-3, np.array([0.0, 0.0, z]), np.array([z - 15.0, 20.0]))
+        verdicts[label] = p.consistent
     assert verdicts == {"expert": True, "far": False}

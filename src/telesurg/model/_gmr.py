@@ -206,36 +206,49 @@ class GMR:
 
 
 class PackedGMR:
-    """Several GMRs with the same inputs, queried in one kernel call.
+    """Several GMRs in one buffer, queried in one kernel call.
 
-    This is the 1 kHz path of :meth:`telesurg.model.ExpertModel.query`: every
-    group's regression matrices live in one buffer (see
-    :func:`telesurg.model._kernels.gmr_flat`), so one query of force, torque
-    and deviation costs one dispatch.
+    This is the 1 kHz path of :meth:`telesurg.model.ExpertModel.query` and of
+    PED's compiled ticks: every group's regression matrices live in one
+    buffer (see :func:`telesurg.model._kernels.gmr_group`), so a query costs
+    one dispatch, or none inside another kernel.
 
     Parameters
     ----------
     regressors : sequence of GMR
-        Conditioned on the same ``given`` dimensions.
+    shared_inputs : bool, default True
+        Require every regressor to condition on the same ``given`` dimensions
+        (what :meth:`query_into` assumes); False packs regressors with
+        different inputs for kernels that query one group at a time.
+
+    Attributes
+    ----------
+    buffers : tuple of ndarray
+        ``(P, layout)``, the float64 buffer and int64 layout of
+        :func:`~telesurg.model._kernels.gmr_group`.
+    out_slices : list of (slice, slice, int)
+        Per group, where its mean and covariance land in the output and ``d_out``.
+    out_size : int
+        Length of the output buffer.
     """
 
-    def __init__(self, regressors: Sequence[GMR]) -> None:
+    def __init__(self, regressors: Sequence[GMR], *, shared_inputs: bool = True) -> None:
         regs = list(regressors)
         if not regs:
             raise ConfigError("PackedGMR needs at least one regressor")
         given = regs[0].given
-        if any(r.given != given for r in regs):
+        if shared_inputs and any(r.given != given for r in regs):
             raise ConfigError("all packed regressors must condition on the same dimensions")
         self.given = given
         chunks: list[NDArray[np.float64]] = []
-        layout = [len(regs), len(given)]
+        layout = [len(regs)]
         p_off = 0
         o_off = 0
         self.out_slices: list[tuple[slice, slice, int]] = []
         for r in regs:
             m = r.matrices
             K, d_out = m.b.shape
-            layout += [K, d_out]
+            layout += [K, r.n_inputs, d_out]
             for arr in (m.log_norm, m.mu_in, m.prec_chol, m.A, m.b, m.cov_cond, np.zeros(K), np.zeros(K * d_out)):
                 layout.append(p_off)
                 flat = np.ascontiguousarray(arr, dtype=np.float64).ravel()
@@ -249,6 +262,10 @@ class PackedGMR:
         self._I = np.asarray(layout, dtype=np.int64)
         self._x = np.empty(len(given))
         self.out_size = o_off
+
+    @property
+    def buffers(self) -> tuple[NDArray[np.float64], NDArray[np.int64]]:
+        return self._P, self._I
 
     def query_into(self, x: NDArray[np.float64], out: NDArray[np.float64]) -> None:
         """Unchecked query: ``x`` (d_in,) float64, ``out`` (out_size,) float64."""

@@ -14,12 +14,12 @@ import math
 import numpy as np
 from numba import njit
 
-__all__ = ["gmr_one", "gmr_batch", "gmr_flat", "FLAT_HEADER", "FLAT_STRIDE", "warm_up"]
+__all__ = ["FLAT_HEADER", "FLAT_STRIDE", "gmr_batch", "gmr_flat", "gmr_group", "gmr_one", "warm_up"]
 
-#: Ints before the first group in a flat layout: (n_groups, d_in).
-FLAT_HEADER = 2
-#: Ints per group in a flat layout (see :func:`gmr_flat`).
-FLAT_STRIDE = 12
+#: Ints before the first group in a flat layout: (n_groups,).
+FLAT_HEADER = 1
+#: Ints per group in a flat layout (see :func:`gmr_group`).
+FLAT_STRIDE = 13
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
@@ -95,78 +95,38 @@ def gmr_batch(X, log_norm, mu_in, prec_chol, A, b, cov_cond, means, covs):  # pr
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
-def gmr_flat(x, P, layout, out):  # pragma: no cover - compiled
-    """Several mixtures conditioned on the same input, in one call of 4 arguments.
+def gmr_group(x, P, layout, g, out):  # pragma: no cover - compiled
+    """Condition group ``g`` of a flat pack on ``x``: :func:`gmr_one` on views of one buffer.
 
-    Numba's dispatch costs about 0.1-0.25 us per array argument and every
-    array view costs reference counting, so the 1 kHz path keeps every
-    group's matrices in one float64 buffer ``P`` described by an int64
-    ``layout`` and indexes it by hand: ``layout[0]`` groups, ``layout[1]`` = d_in, then per
-    group ``FLAT_STRIDE`` ints: K, d_out and the offsets in ``P`` of log_norm
+    Numba's dispatch costs about 0.1-0.25 us per array argument, so the 1 kHz
+    paths keep every group's matrices in one float64 buffer ``P`` described
+    by an int64 ``layout``: ``layout[0]`` groups, then per group
+    ``FLAT_STRIDE`` ints: K, d_in, d_out and the offsets in ``P`` of log_norm
     (K,), mu_in (K, d_in), prec_chol (K, d_in, d_in), A (K, d_out, d_in),
-    b (K, d_out), cov_cond (K, d_out, d_out), and of the work buffers
-    log_gamma (K,), mu_hat (K, d_out), then the offsets in ``out`` of the
-    group's mean (d_out,) and row-major covariance (d_out, d_out).  The
-    arithmetic is that of :func:`gmr_one`; ``P``'s work regions are overwritten.
+    b (K, d_out), cov_cond (K, d_out, d_out), of the work buffers log_gamma
+    (K,) and mu_hat (K, d_out), then the offsets in ``out`` of the group's
+    mean (d_out,) and row-major covariance (d_out, d_out).  ``x`` has the
+    group's d_in values; ``P``'s work regions are overwritten.
     """
-    G = layout[0]
-    d_in = layout[1]
-    for g in range(G):
-        h = 2 + 12 * g
-        K = layout[h]
-        d_out = layout[h + 1]
-        o_ln = layout[h + 2]
-        o_mu = layout[h + 3]
-        o_pc = layout[h + 4]
-        o_A = layout[h + 5]
-        o_b = layout[h + 6]
-        o_cc = layout[h + 7]
-        o_lg = layout[h + 8]
-        o_mh = layout[h + 9]
-        o_mean = layout[h + 10]
-        o_cov = layout[h + 11]
-        m = -np.inf
-        for k in range(K):
-            q = 0.0
-            for i in range(d_in):
-                s = 0.0
-                row = o_pc + (k * d_in + i) * d_in
-                for j in range(i + 1):
-                    s += P[row + j] * (x[j] - P[o_mu + k * d_in + j])
-                q += s * s
-            lg = P[o_ln + k] - 0.5 * q
-            P[o_lg + k] = lg
-            if lg > m:
-                m = lg
-        tot = 0.0
-        for k in range(K):
-            e = math.exp(P[o_lg + k] - m)
-            P[o_lg + k] = e
-            tot += e
-        inv = 1.0 / tot
-        for o in range(d_out):
-            out[o_mean + o] = 0.0
-            for p in range(d_out):
-                out[o_cov + o * d_out + p] = 0.0
-        for k in range(K):
-            gk = P[o_lg + k] * inv
-            for o in range(d_out):
-                s = P[o_b + k * d_out + o]
-                arow = o_A + (k * d_out + o) * d_in
-                for i in range(d_in):
-                    s += P[arow + i] * x[i]
-                P[o_mh + k * d_out + o] = s
-                out[o_mean + o] += gk * s
-            for o in range(d_out):
-                mo = P[o_mh + k * d_out + o]
-                crow = o_cc + (k * d_out + o) * d_out
-                for p in range(o + 1):
-                    out[o_cov + o * d_out + p] += gk * (P[crow + p] + mo * P[o_mh + k * d_out + p])
-        for o in range(d_out):
-            for p in range(o + 1):
-                c = out[o_cov + o * d_out + p] - out[o_mean + o] * out[o_mean + p]
-                out[o_cov + o * d_out + p] = c
-                out[o_cov + p * d_out + o] = c
+    h = FLAT_HEADER + FLAT_STRIDE * g
+    K = layout[h]
+    d_in = layout[h + 1]
+    d_out = layout[h + 2]
+    o = layout[h + 3 : h + 13]
+    gmr_one(x, P[o[0] : o[0] + K], P[o[1] : o[1] + K * d_in].reshape((K, d_in)),
+            P[o[2] : o[2] + K * d_in * d_in].reshape((K, d_in, d_in)),
+            P[o[3] : o[3] + K * d_out * d_in].reshape((K, d_out, d_in)),
+            P[o[4] : o[4] + K * d_out].reshape((K, d_out)),
+            P[o[5] : o[5] + K * d_out * d_out].reshape((K, d_out, d_out)),
+            out[o[8] : o[8] + d_out], out[o[9] : o[9] + d_out * d_out].reshape((d_out, d_out)),
+            P[o[6] : o[6] + K], P[o[7] : o[7] + K * d_out].reshape((K, d_out)))
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def gmr_flat(x, P, layout, out):  # pragma: no cover - compiled
+    """Every group of a flat pack (:func:`gmr_group`) conditioned on the same input ``x``, in one call."""
+    for g in range(layout[0]):
+        gmr_group(x, P, layout, g, out)
 
 
 def warm_up() -> None:
@@ -182,5 +142,5 @@ def warm_up() -> None:
     gmr_one(x, ln, mu, pc, A, b, cc, np.empty(d_out), np.empty((d_out, d_out)), np.empty(K), np.empty((K, d_out)))
     gmr_batch(x[None, :], ln, mu, pc, A, b, cc, np.empty((1, d_out)), np.empty((1, d_out, d_out)))
     P = np.concatenate([ln, mu.ravel(), pc.ravel(), A.ravel(), b.ravel(), cc.ravel(), np.zeros(2 * K)])
-    layout = np.array([1, d_in, K, d_out, 0, 1, 2, 3, 4, 5, 6, 7, 0, 1], dtype=np.int64)
+    layout = np.array([1, K, d_in, d_out, 0, 1, 2, 3, 4, 5, 6, 7, 0, 1], dtype=np.int64)
     gmr_flat(x, P, layout, np.empty(2))

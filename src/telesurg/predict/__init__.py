@@ -6,7 +6,7 @@ reconstruction's covariance in ``predictor.cov``.  A received sample that the
 predictor accepts is rendered as-is; the predictor fills the ticks where
 nothing arrived or the sample was rejected.
 
-PED (the expert model as prior knowledge, :mod:`telesurg.predict._ped`):
+PED (the expert model as prior knowledge, :mod:`telesurg.predict._ped_force`, :mod:`telesurg.predict._ped_position`):
 
 * :class:`PEDForcePredictor` -- the wrench stream at the master (knows its depth);
 * :class:`PEDPositionPredictor` -- the position stream at the slave (knows its force).
@@ -40,7 +40,8 @@ True
 from ._base import MAX_ABS, Predictor
 from ._gated import GatedKalmanPredictor
 from ._kalman import KalmanPredictor, kinematic_transition
-from ._ped import PEDForcePredictor, PEDPositionPredictor
+from ._ped_force import PEDForcePredictor
+from ._ped_position import PEDPositionPredictor
 from ._run import rms, rms_per_field, run_batch, run_stream, start_value
 from ._simple import HoldPredictor, LinearPredictor
 from ._tuning import TunedResult, tune

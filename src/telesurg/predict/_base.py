@@ -26,16 +26,16 @@ treated like NaN so that no filter state can overflow.
 
 from __future__ import annotations
 
-import math
 from abc import ABC, abstractmethod
-from collections.abc import Sequence
-from numbers import Integral, Real
+from collections.abc import Callable
+from typing import Any
 
 import numpy as np
 
+from telesurg._validation import real
 from telesurg.errors import ConfigError, NotFittedError
 
-__all__ = ["MAX_ABS", "Predictor"]
+__all__ = ["MAX_ABS", "LanePredictor", "Predictor"]
 
 #: Largest magnitude a predictor accepts as a value; larger (and non-finite) are dropped.
 MAX_ABS = 1e100
@@ -124,25 +124,16 @@ class Predictor(ABC):
     def accepted_fields(self) -> np.ndarray:
         """Which fields (d,) of the last received sample were accepted."""
 
-    # --- optional vectorised kernel (used by run_batch and tune) ----------------------
+    # --- compiled whole-stream paths (used by run_batch and tune) ----------------------------
     #
-    # A predictor class may run many independent lanes (one field of one stream with
-    # one parameter setting each) in one numpy pass whose result equals ``step``'s
-    # bit for bit.  After ``reset``, ``_batch_key()`` names the structure shared by
-    # lanes that can run together (None: no kernel, run_batch falls back to
-    # run_stream), ``_lane_spec(f)`` gives field ``f``'s initial state and numeric
-    # parameters as floats, and ``_batch_run(key, specs, values, arrived, t)`` runs
-    # them: ``specs`` (L, k), ``values`` (n, L) received values (NaN where nothing
-    # arrived), ``arrived`` (n, L) bool, ``t`` (n,) tick times; returns (n, L).
+    # A predictor whose fields are independent lanes (LanePredictor) names, after ``reset``,
+    # the kernel its lanes share (``_batch_key()``), gives each field's state row
+    # (``_lane_spec(f)``) and runs many rows at once (``_batch_run``), through the same
+    # compiled tick ``step`` calls.  A predictor with coupled fields (PED) instead runs a
+    # whole stream at once (``_run_compiled``).  None: run_batch runs ``step`` tick by tick.
 
     def _batch_key(self) -> tuple[object, ...] | None:
         return None
-
-    # --- optional compiled whole-stream kernel (used by run_batch for predictors without lanes) ---
-    #
-    # ``_run_compiled(received, arrived, t, aux)``, called after ``reset(y0, t[0])``, returns
-    # the (n, d) reconstruction that calling ``step`` on every tick would give, bit for bit,
-    # or None when this configuration has no kernel (run_batch then runs run_stream).
 
     def _run_compiled(self, received: np.ndarray, arrived: np.ndarray, t: np.ndarray,
                       aux: np.ndarray | None) -> np.ndarray | None:
@@ -186,13 +177,6 @@ def wrong_length(owner: str, got: int, d: int) -> ConfigError:
     return ConfigError(f"{owner}: sample has {got} fields, expected {d} (the length of y0 at reset)")
 
 
-def as_values(y: np.ndarray) -> list[float]:
-    """A received sample as a list of Python floats (fast for an ndarray)."""
-    if isinstance(y, np.ndarray):
-        return y.tolist()  # type: ignore[no-any-return]
-    return [float(v) for v in y]
-
-
 def check_start(owner: str, y0: object, t0_s: object) -> tuple[list[float], float]:
     """Validate ``reset``'s arguments; return ``y0`` as floats and ``t0_s``."""
     try:
@@ -207,59 +191,61 @@ def check_start(owner: str, y0: object, t0_s: object) -> tuple[list[float], floa
     return arr.tolist(), t0
 
 
-def real(owner: str, name: str, value: object) -> float:
-    """``value`` as a finite float, or ConfigError."""
-    if isinstance(value, bool) or not isinstance(value, Real | np.floating | np.integer):
-        raise ConfigError(f"{owner}: {name} must be a real number, got {value!r} ({type(value).__name__})")
-    x = float(value)  # type: ignore[arg-type]
-    if not math.isfinite(x):
-        raise ConfigError(f"{owner}: {name} must be finite, got {x!r}")
-    return x
-
-
-def positive(owner: str, name: str, value: object) -> float:
-    """``value`` as a finite float > 0, or ConfigError."""
-    x = real(owner, name, value)
-    if x <= 0.0:
-        raise ConfigError(f"{owner}: {name} must be > 0, got {x!r}")
-    return x
-
-
-def non_negative(owner: str, name: str, value: object) -> float:
-    """``value`` as a finite float >= 0, or ConfigError."""
-    x = real(owner, name, value)
-    if x < 0.0:
-        raise ConfigError(f"{owner}: {name} must be >= 0, got {x!r}")
-    return x
-
-
-def integer(owner: str, name: str, value: object, minimum: int) -> int:
-    """``value`` as an int >= ``minimum``, or ConfigError."""
-    if isinstance(value, bool) or not isinstance(value, Integral):
-        raise ConfigError(f"{owner}: {name} must be an integer, got {value!r} ({type(value).__name__})")
-    if int(value) < minimum:
-        raise ConfigError(f"{owner}: {name} must be >= {minimum}, got {int(value)}")
-    return int(value)
-
-
-def per_field(owner: str, name: str, value: object, d: int, check: str = "positive") -> list[float]:
-    """A scalar or a (d,) sequence as d floats, each checked (``"positive"`` or ``"non_negative"``)."""
-    fn = positive if check == "positive" else non_negative
-    if isinstance(value, Sequence | np.ndarray) and not isinstance(value, str):
-        values = list(value)
-        if len(values) != d:
-            raise ConfigError(f"{owner}: {name} has {len(values)} values but the stream has {d} fields")
-        return [fn(owner, f"{name}[{i}]", v) for i, v in enumerate(values)]
-    return [fn(owner, name, value)] * d
-
-
 def usable(values: np.ndarray) -> np.ndarray:
     """Vectorised ``-MAX_ABS <= v <= MAX_ABS`` (False for NaN and Inf)."""
     return (values >= -MAX_ABS) & (values <= MAX_ABS)
 
 
-def check_name(owner: str, value: object) -> str:
-    """``value`` as a non-empty str, or ConfigError."""
-    if not isinstance(value, str) or not value:
-        raise ConfigError(f"{owner}: name must be a non-empty string, got {value!r}")
-    return value
+#: A compiled step: ``(header, lanes, t_s, sample, out) -> number of fields accepted``.
+StepKernel = Callable[[np.ndarray, np.ndarray, float, np.ndarray, np.ndarray], int]
+
+
+class LanePredictor(Predictor):
+    """A predictor whose state is a header row and one lane row per field, advanced by a compiled tick.
+
+    Subclasses build the state in ``reset`` and hand it to :meth:`_start`
+    with their compiled step (``(header, lanes, t_s, sample, out) -> number
+    of fields accepted``); :meth:`step` is then the same for all of them: one
+    call of the compiled step.  ``run_batch`` runs the same tick over many
+    lanes (:meth:`_batch_run`), so the two paths cannot drift apart.
+    """
+
+    _hdr: np.ndarray
+    _lanes: np.ndarray
+
+    def _start(self, kernel: StepKernel, hdr: np.ndarray, lanes: np.ndarray) -> None:
+        self._kernel = kernel
+        self._hdr = np.ascontiguousarray(hdr, dtype=np.float64)
+        self._lanes = np.ascontiguousarray(lanes, dtype=np.float64)
+        self._d = self._lanes.shape[0]
+        self._out = np.empty(self._d)
+        self._none = np.full(self._d, np.nan)
+        self.accepted = False
+        self._ready = True
+
+    def step(self, t_s: float, y: np.ndarray | None, aux: np.ndarray | None = None) -> np.ndarray:
+        if not self._ready:
+            raise not_ready(type(self).__name__)
+        if y is None:
+            values = self._none
+        else:
+            values = np.ascontiguousarray(y, dtype=np.float64)
+            if values.shape != (self._d,):
+                raise wrong_length(type(self).__name__, values.size, self._d)
+        self.accepted = self._kernel(self._hdr, self._lanes, float(t_s), values, self._out) == self._d
+        return self._out.copy()
+
+    def _checked_state(self) -> tuple[np.ndarray, np.ndarray]:
+        if not self._ready:
+            raise not_ready(type(self).__name__)
+        return self._hdr, self._lanes
+
+    def _lane_spec(self, field: int) -> tuple[float, ...]:
+        return tuple(self._lanes[field].tolist())
+
+    @staticmethod
+    def _as_lanes(specs: np.ndarray, values: np.ndarray, arrived: np.ndarray) -> tuple[np.ndarray, np.ndarray, Any]:
+        """Kernel inputs from ``_batch_run``'s: lane rows, values (L, n) with NaN where nothing arrived, output."""
+        lanes = np.ascontiguousarray(specs, dtype=np.float64)
+        vals = np.ascontiguousarray(np.where(arrived, values, np.nan).T)
+        return lanes, vals, np.empty_like(vals)

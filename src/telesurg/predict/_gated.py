@@ -37,19 +37,21 @@ Gap inflation
     the nominal model would and re-acquisition after a long gap does not wait
     for jump recovery.
 
-The per-step path below is the reference; the compiled kernel of
-:mod:`telesurg.predict._kalman_kernel` repeats it operation for operation
-(``run_batch`` and ``tune`` use it) and the tests check the two agree bit for bit.
+The rules are written once, in the compiled tick
+:func:`telesurg.predict._kalman_kernel.gated_tick`, which ``step``,
+``run_batch``, ``tune`` and PED's position predictor all run.
 """
 
 from __future__ import annotations
 
 from collections.abc import Sequence
 
-from telesurg.errors import ConfigError
+import numpy as np
 
-from ._base import integer, non_negative, positive, real
-from ._kalman import KalmanPredictor, _Discretisation, packed_predict, packed_update
+from telesurg._validation import at_least, integer, non_negative, positive
+from telesurg.errors import ConfigError, NotFittedError
+
+from ._kalman import KalmanPredictor
 
 __all__ = ["GatedKalmanPredictor"]
 
@@ -114,103 +116,34 @@ class GatedKalmanPredictor(KalmanPredictor):
         self.gap_q_scale = gap_q_scale
         self.reinit_scale = reinit_scale
 
-    def _validate_gate(self, owner: str) -> None:
+    def _gating(self, owner: str) -> dict[str, float]:
         if self.gate is None:
             raise ConfigError(
                 f"{owner}: gate must be a positive number of standard deviations, got None "
                 "(use KalmanPredictor for an ungated filter)"
             )
-        self._g2 = positive(owner, "gate", self.gate) ** 2
-        self._nc = integer(owner, "n_confirm", self.n_confirm, 2)
-        self._agree2 = positive(owner, "agree", self.agree) ** 2
-        self._gap_after = non_negative(owner, "gap_after_s", self.gap_after_s)
-        self._gap_scale = _at_least_one(owner, "gap_q_scale", self.gap_q_scale)
-        self._reinit = _at_least_one(owner, "reinit_scale", self.reinit_scale)
-        self.n_jumps = 0
-        self.n_rejected = 0
+        return {
+            "G2": positive(owner, "gate", self.gate) ** 2,
+            "GAP_AFTER": non_negative(owner, "gap_after_s", self.gap_after_s),
+            "GAP_SCALE": at_least(owner, "gap_q_scale", self.gap_q_scale, 1.0),
+            "AGREE2": positive(owner, "agree", self.agree) ** 2,
+            "REINIT": at_least(owner, "reinit_scale", self.reinit_scale, 1.0),
+            "n_confirm": integer(owner, "n_confirm", self.n_confirm, 2),
+        }
 
-    def _reject(self, a: int, t: float, v: float, e: float) -> tuple[float, ...] | None:
-        self.n_rejected += 1
-        window = self._cand[a]
-        window.append((t, v))
-        nc = self._nc
-        if len(window) > nc:
-            del window[0]
-        if len(window) < nc:
-            return None
-        m = self._m
-        agree, state = candidate_track(
-            m, self._disc, list(self._Xpr[a]), list(self._Ppr[a]),
-            [w[0] for w in window], [w[1] for w in window],
-            self._r[a], self._q[a], self._reinit, self._agree2,
-        )
-        if not agree:
-            return None
-        self._cand[a] = []
-        self.n_jumps += 1
-        return tuple(state)
+    def _count(self, slot: str) -> int:
+        from . import _kalman_kernel as kk
 
-    # --- compiled kernel (_kalman_kernel: the same rules, lane by lane) ------------------
+        if not self._ready:
+            raise NotFittedError(f"{type(self).__name__}: call reset(y0, t0_s) before reading {slot}")
+        return int(np.sum(self._lanes[:, getattr(kk, slot)]))
 
-    def _kernel_window(self) -> tuple[int, bool]:
-        return self._nc, True
+    @property
+    def n_jumps(self) -> int:
+        """Re-initialisations (confirmed jumps) since :meth:`reset`, over all fields."""
+        return self._count("L_NJUMP")
 
-
-def candidate_track(
-    m: int,
-    disc: _Discretisation,
-    x_prior: list[float],
-    P_prior: list[float],
-    times: list[float],
-    values: list[float],
-    r: float,
-    q: float,
-    reinit_scale: float,
-    agree2: float,
-) -> tuple[bool, list[float]]:
-    """Filter a window of rejected values as a new track; do they lie on one?
-
-    Parameters
-    ----------
-    m : int
-        State size (2 cv, 3 ca).
-    disc : _Discretisation
-        ``F``, unit ``Q`` per step.
-    x_prior, P_prior : list
-        The field's current prediction: ``m`` state entries and the upper
-        triangle of its covariance.
-    times, values : list
-        The window, oldest first (``n_confirm`` entries).
-    r, q, reinit_scale, agree2 : float
-        Measurement variance, process-noise density, derivative-covariance
-        multiplier and the squared agreement threshold.
-
-    Returns
-    -------
-    agree : bool
-        Every value after the first fell within the threshold of the candidate's prediction.
-    state : list
-        The candidate's state and covariance triangle at the window's last time
-        (packed like the filter state).
-    """
-    zero = r * 0.0
-    s = reinit_scale
-    if m == 2:
-        st = [values[0], x_prior[1], r, zero, P_prior[2] * s]
-    else:
-        st = [values[0], x_prior[1], x_prior[2], r, zero, zero, P_prior[3] * s, P_prior[4] * s, P_prior[5] * s]
-    agree = True
-    for k in range(1, len(times)):
-        st = packed_predict(m, disc(times[k] - times[k - 1]), st, q)
-        S = st[m] + r
-        e = values[k] - st[0]
-        agree = agree and e * e <= agree2 * S
-        st = packed_update(m, st, e, S, r)
-    return agree, st
-
-
-def _at_least_one(owner: str, name: str, value: object) -> float:
-    x = real(owner, name, value)
-    if x < 1.0:
-        raise ConfigError(f"{owner}: {name} must be >= 1, got {x!r}")
-    return x
+    @property
+    def n_rejected(self) -> int:
+        """Values gated away since :meth:`reset`, over all fields (including those that confirmed a jump)."""
+        return self._count("L_NREJ")

@@ -1,26 +1,20 @@
-"""Compiled (numba) kernels of the Kalman baselines: whole streams, lane by lane.
+"""The compiled tick of the Kalman baselines: the one implementation of their arithmetic.
 
-A *lane* is one field of one stream with one parameter setting.  The kernels
-repeat, in the same floating-point order, the per-step arithmetic of
-:class:`~telesurg.predict.KalmanPredictor` (``_step_cv`` / ``_step_ca``), of
-:class:`~telesurg.predict.GatedKalmanPredictor`'s gating and jump recovery
-(``_reject`` and :func:`~telesurg.predict._gated.candidate_track`) and of
-:class:`~telesurg.predict.LinearPredictor`, so their results equal the
-Python ``step`` path bit for bit (IEEE + - * / without fast-math; the tests
-check it).  They are what :func:`~telesurg.predict.run_batch` and
-:func:`~telesurg.predict.tune` run: a few tens of nanoseconds per lane and
-tick instead of microseconds.
+A *lane* is one field of one stream with one parameter setting; its whole
+state is one float64 row (layout ``L_*`` below).  :func:`gated_tick` advances
+one lane by one tick -- prediction, gating, Joseph-form update, jump recovery
+(:class:`~telesurg.predict.GatedKalmanPredictor`) -- and is the only place
+these rules are written.  :func:`kalman_step` runs it over the fields of one
+predictor (what ``step`` calls once per tick); :func:`kalman_lanes` over every
+tick of many lanes (what :func:`~telesurg.predict.run_batch`, ``tune`` and
+the experiments run); PED's position kernel calls it too.
+:func:`transition_entries` is the one implementation of the discretised
+models (white-noise and damped, cv and ca), used by every path and by
+:func:`~telesurg.predict.kinematic_transition`.
 
-The white-noise models and the damped constant-velocity model (``tau_s``
-with ``"cv"``) have a kernel; :func:`transition_entries` is the one
-implementation of their transition entries, called by the per-step path too.
-The damped constant-acceleration (Singer) model needs a matrix exponential and
-runs step by step.
-
-A lane's state is one float64 row (layout ``L_*`` below), so that
-:func:`gated_tick` can also drive the filter inside another kernel (PED's
-position predictor).  The kernels here call only each other (numba's on-disk
-cache does not notice edits to other modules a cached kernel calls into).
+The tests hold a textbook matrix-form Kalman filter and the Van Loan matrix
+exponential as oracles.  Set ``NUMBA_DISABLE_JIT=1`` to step through these
+functions in a Python debugger (slow, same results).
 """
 
 from __future__ import annotations
@@ -30,14 +24,15 @@ import math
 import numpy as np
 from numba import njit
 
-__all__ = ["lane_size", "entries_table", "gated_tick", "kalman_lanes", "linear_lanes", "tick_steps",
+__all__ = ["entries_table", "gated_tick", "kalman_lanes", "kalman_step", "lane_size", "tick_steps",
            "transition_entries"]
 
-MAX_ABS = 1e100  # as telesurg.predict._base.MAX_ABS (kept literal: no cross-module constant in a kernel)
+MAX_ABS = 1e100  # as telesurg.predict._base.MAX_ABS (literal: numba freezes a global into the cached code)
 
 # Layout of a lane's state row.  State x (up to 3), covariance upper triangle P (up to 6), their
 # prior at the current tick, parameters, the time of the last accepted value, the window's count,
-# the damping time, and the window of rejected values (n_confirm times, then n_confirm values).
+# the damping time, the last innovation (NaN: no usable value), how the last value was taken
+# (A_*), counters, and the window of rejected values (n_confirm times, then n_confirm values).
 L_X = 0
 L_P = 3
 L_XPR = 9
@@ -51,8 +46,28 @@ L_AGREE2 = 23
 L_REINIT = 24
 L_TACC = 25
 L_COUNT = 26
-L_TAU = 27  # velocity correlation time of the damped cv model, seconds (0: white-noise model)
-L_WINDOW = 28
+L_TAU = 27  # correlation time of the highest derivative (damped models), seconds (0: white noise)
+L_E = 28
+L_ACC = 29
+L_NREJ = 30
+L_NJUMP = 31
+L_WINDOW = 32
+
+# How a lane's last value was taken (L_ACC).
+A_NONE = 0.0  # nothing usable arrived, or it was gated away: the prediction is rendered
+A_UPDATE = 1.0  # accepted through the gate: Kalman update
+A_JUMP = 2.0  # accepted as a confirmed jump: re-initialised on the candidate track
+
+# Layout of a predictor's header row (kalman_step): model, window, gating, filter time, the step
+# whose transition entries are held, the entries, and scratch space.
+H_M = 0
+H_NC = 1
+H_GATED = 2
+H_T = 3
+H_DT = 4
+H_FU = 5
+H_WORK = 16
+HEADER_SIZE = H_WORK + 29
 
 
 def lane_size(n_confirm: int) -> int:
@@ -83,19 +98,84 @@ def _ou_q00(h):  # pragma: no cover - compiled
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
+def _singer_terms(h, out):  # pragma: no cover - compiled
+    """The damped ca (Singer) model's dimensionless terms over ``h = dt / tau`` into ``out[0:4]``.
+
+    With ``g0(u) = u - 1 + e^-u``, ``g1(u) = 1 - e^-u``, ``g2(u) = e^-u`` (the
+    columns of ``F(u)`` driven by the acceleration): ``out = [g0(h), I00, I01,
+    I02]``, ``Ijk`` the integral of ``gj gk`` over ``[0, h]``.  Closed forms for
+    ``h >= 1``; below, where they cancel, the power series of the products
+    (to order 26, the tail below 1e-17 relative).
+    """
+    if h >= 1.0:
+        a = -math.expm1(-h)
+        j1 = 1.0 - (1.0 + h) * math.exp(-h)  # integral of u e^-u
+        jb = -0.5 * math.expm1(-2.0 * h)  # integral of e^-2u
+        hm = h - 1.0
+        out[0] = h - a
+        out[1] = (hm * hm * hm + 1.0) / 3.0 + 2.0 * (j1 - a) + jb
+        out[2] = 0.5 * h * h - h + 2.0 * a - j1 - jb
+        out[3] = j1 - a + jb
+        return
+    n = 27
+    c0 = np.zeros(n)  # g0: (-u)^k / k!, k >= 2
+    c2 = np.zeros(n)  # g2: (-u)^k / k!
+    term = 1.0
+    for k in range(n):
+        c2[k] = term
+        if k >= 2:
+            c0[k] = term
+        term = -term / (k + 1)
+    g0 = 0.0
+    hk = 1.0
+    i00 = 0.0
+    i01 = 0.0
+    i02 = 0.0
+    for k in range(n):
+        g0 += c0[k] * hk
+        hk *= h
+        # coefficient of u^k in each product, integrated: h^(k+1) / (k+1)
+        p00 = 0.0
+        p01 = 0.0
+        p02 = 0.0
+        for j in range(k + 1):
+            p00 += c0[j] * c0[k - j]
+            p02 += c0[j] * c2[k - j]
+            p01 -= c0[j] * c2[k - j] if k - j >= 1 else 0.0  # g1 = -(g2 - 1): no constant term
+        i00 += p00 * hk / (k + 1)
+        i01 += p01 * hk / (k + 1)
+        i02 += p02 * hk / (k + 1)
+    out[0] = g0
+    out[1] = i00
+    out[2] = i01
+    out[3] = i02
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
 def transition_entries(m, dt, tau, fu):  # pragma: no cover - compiled
     """``F`` (upper triangle without ``F[0, 0]``) then unit ``Q`` (upper triangle) into ``fu``.
 
     cv: ``fu = [f01, f11, u00, u01, u11]``; ca: ``[f01, f02, f11, f12, f22,
-    u00, u01, u02, u11, u12, u22]`` (as ``_Discretisation``).  ``tau > 0``
-    (cv only) is the damped velocity, an integrated Ornstein-Uhlenbeck process
-    ``dv = -v / tau dt + dW``::
+    u00, u01, u02, u11, u12, u22]``.  ``tau = 0`` is the white-noise model
+    (Bar-Shalom et al. 2001, sec. 6.2-6.3).  ``tau > 0`` damps the highest
+    derivative, a first-order Gauss-Markov process ``dv = -v / tau dt + dW``;
+    with ``a = 1 - exp(-h)``, ``h = dt / tau``:
 
-        F = [[1, tau a], [0, 1 - a]],   a = 1 - exp(-dt / tau)
-        Q = [[tau^3 q00(dt / tau), tau^2 a^2 / 2], [., tau (1 - exp(-2 dt / tau)) / 2]]
+    cv (integrated Ornstein-Uhlenbeck velocity)::
 
-    ``tau = 0`` is the white-noise model.  This is the one implementation of
-    these entries: the per-step path (``_kalman._transition``) calls it too.
+        F = [[1, tau a], [0, 1 - a]]
+        Q = [[tau^3 q00(h), tau^2 a^2 / 2], [., tau (1 - exp(-2h)) / 2]]
+
+    ca (Singer 1970), ``g0``, ``Ijk`` from :func:`_singer_terms`::
+
+        F = [[1, dt, tau^2 g0(h)], [0, 1, tau a], [0, 0, 1 - a]]
+        Q = [[tau^5 I00, tau^4 I01, tau^3 I02],
+             [.,  tau^3 q00(h), tau^2 a^2 / 2],
+             [.,  .,            tau (1 - exp(-2h)) / 2]]
+
+    This is the one implementation of the discretised models: every path
+    (``step``, the whole-stream kernels, :func:`~telesurg.predict.kinematic_transition`)
+    calls it.
     """
     if m == 2:
         if tau > 0.0:
@@ -112,6 +192,24 @@ def transition_entries(m, dt, tau, fu):  # pragma: no cover - compiled
             fu[2] = dt * dt * dt / 3.0
             fu[3] = dt * dt / 2.0
             fu[4] = dt
+    elif tau > 0.0:
+        h = dt / tau
+        a = -math.expm1(-h)
+        t2 = tau * tau
+        t3 = t2 * tau
+        terms = np.empty(4)
+        _singer_terms(h, terms)
+        fu[0] = dt
+        fu[1] = t2 * terms[0]
+        fu[2] = 1.0
+        fu[3] = tau * a
+        fu[4] = math.exp(-h)
+        fu[5] = t3 * t2 * terms[1]
+        fu[6] = t2 * t2 * terms[2]
+        fu[7] = t3 * terms[3]
+        fu[8] = t3 * _ou_q00(h)
+        fu[9] = 0.5 * t2 * a * a
+        fu[10] = -0.5 * tau * math.expm1(-2.0 * h)
     else:
         fu[0] = dt
         fu[1] = dt * dt / 2.0
@@ -128,7 +226,7 @@ def transition_entries(m, dt, tau, fu):  # pragma: no cover - compiled
 
 @njit(cache=True, nogil=True, error_model="numpy", inline="always")
 def _predict(m, fu, src, xs, ps, qs, dst, xd, pd):  # pragma: no cover - compiled
-    """``packed_predict``: ``x = F x``, ``P = F P F^T + qs Q`` (triangles) from ``src`` to ``dst``.
+    """``x = F x``, ``P = F P F^T + qs Q`` (upper triangles, ``F`` upper triangular) from ``src`` to ``dst``.
 
     ``xs``/``ps`` (``xd``/``pd``) are the offsets of the state and of its
     covariance triangle in ``src`` (``dst``); offsets, not slices, because an
@@ -170,7 +268,10 @@ def _predict(m, fu, src, xs, ps, qs, dst, xd, pd):  # pragma: no cover - compile
 
 @njit(cache=True, nogil=True, error_model="numpy", inline="always")
 def _update(m, src, xs, ps, e, S, r, dst, xd, pd):  # pragma: no cover - compiled
-    """``packed_update``: the Joseph-form update by innovation ``e``, ``src`` to ``dst`` (offsets as ``_predict``)."""
+    """The Joseph-form update ``P = (I - K H) P (I - K H)^T + r K K^T`` by innovation ``e``, ``src`` to ``dst``.
+
+    ``K = P H^T / S``, ``H = [1, 0(, 0)]``; offsets as :func:`_predict`.
+    """
     if m == 2:
         x0, x1 = src[xs], src[xs + 1]
         p00, p01, p11 = src[ps], src[ps + 1], src[ps + 2]
@@ -212,9 +313,15 @@ def _update(m, src, xs, ps, e, S, r, dst, xd, pd):  # pragma: no cover - compile
 
 @njit(cache=True, nogil=True, error_model="numpy")
 def _candidate(m, nc, lane, work):  # pragma: no cover - compiled
-    """``candidate_track`` on the lane's full window: do its values agree?  The new posterior in ``work[0:9]``.
+    """Jump recovery: filter the lane's full window as a new track; do its values agree?
 
-    ``work`` layout: posterior x (0:3) and P (3:9), prior x (9:12) and P (12:18), entries (18:29).
+    The candidate starts at the window's first value (position variance
+    ``r``, derivatives and their variances from the current prediction, the
+    latter times ``reinit_scale``, no cross-covariance) and is filtered
+    through the rest of the window; the values agree when each lies within
+    ``agree`` standard deviations of the candidate's prediction.  The
+    candidate's posterior ends in ``work[0:9]``.  ``work`` layout: posterior x
+    (0:3) and P (3:9), prior x (9:12) and P (12:18), entries (18:29).
     """
     r = lane[L_R]
     q = lane[L_Q]
@@ -253,10 +360,38 @@ def _candidate(m, nc, lane, work):  # pragma: no cover - compiled
 def gated_tick(m, nc, gated, lane, fu, t, v, work):  # pragma: no cover - compiled
     """One tick of one lane: predict to ``t``, then gate and update with ``v`` (NaN: nothing arrived).
 
-    ``fu`` holds the transition entries of this tick's ``dt``; ``t`` is the
-    filter's time (the largest tick time so far).  Updates ``lane`` in place
-    (state, prior, last-accepted time, window) and returns ``(rendered, accepted)``.
-    ``work`` is a scratch array of at least 29 floats.
+    The rules (see :class:`~telesurg.predict.GatedKalmanPredictor`): the
+    prediction uses the process noise times ``gap_q_scale`` once the lane has
+    had no accepted value for ``gap_after_s``; a usable ``v`` whose innovation
+    ``e`` satisfies ``e^2 <= gate^2 S`` updates the state (Joseph form);
+    otherwise, when ``gated``, it joins the window of rejected values, and a
+    full window whose values agree on one track (:func:`_candidate`)
+    re-initialises the lane on that track and is accepted.
+
+    Parameters
+    ----------
+    m : int
+        State size, 2 (cv) or 3 (ca).
+    nc : int
+        Window length ``n_confirm`` (0 without jump recovery).
+    gated : bool
+        Jump recovery on.
+    lane : (lane_size(nc),) float64
+        The lane's state, updated in place.
+    fu : (11,) float64
+        :func:`transition_entries` of this tick's step.
+    t : float
+        The filter's time (the largest tick time so far), seconds.
+    v : float
+        The received value; NaN (or ``|v| > MAX_ABS``) when nothing usable arrived.
+    work : (29,) float64
+        Scratch space.
+
+    Returns
+    -------
+    rendered : float
+        ``v`` when accepted, else the predicted position.
+    accepted : bool
     """
     q = lane[L_Q]
     qs = q * lane[L_GAP_SCALE] if t - lane[L_TACC] > lane[L_GAP_AFTER] else q
@@ -264,14 +399,18 @@ def gated_tick(m, nc, gated, lane, fu, t, v, work):  # pragma: no cover - compil
     k2 = m * (m + 1) // 2
     r = lane[L_R]
     S = lane[L_PPR] + r
+    lane[L_ACC] = A_NONE
     if -MAX_ABS <= v <= MAX_ABS:
         e = v - lane[L_XPR]
+        lane[L_E] = e
         if e * e <= lane[L_G2] * S:
             _update(m, lane, L_XPR, L_PPR, e, S, r, lane, L_X, L_P)
             lane[L_TACC] = t
             lane[L_COUNT] = 0.0
+            lane[L_ACC] = A_UPDATE
             return v, True
         if gated:
+            lane[L_NREJ] += 1.0
             c = int(lane[L_COUNT])
             wt = L_WINDOW
             wv = L_WINDOW + nc
@@ -291,12 +430,63 @@ def gated_tick(m, nc, gated, lane, fu, t, v, work):  # pragma: no cover - compil
                     lane[L_P + j] = work[3 + j]
                 lane[L_COUNT] = 0.0
                 lane[L_TACC] = t
+                lane[L_ACC] = A_JUMP
+                lane[L_NJUMP] += 1.0
                 return v, True
+    else:
+        lane[L_E] = np.nan
     for j in range(m):
         lane[L_X + j] = lane[L_XPR + j]
     for j in range(k2):
         lane[L_P + j] = lane[L_PPR + j]
     return lane[L_XPR], False
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def kalman_step(hdr, lanes, t, y, out):  # pragma: no cover - compiled
+    """One tick of one predictor: :func:`gated_tick` on each field; what ``step`` calls.
+
+    Parameters
+    ----------
+    hdr : (HEADER_SIZE,) float64
+        The predictor's header (``H_*``): model size, window, gating, filter
+        time, the step whose entries ``hdr[H_FU:]`` hold, scratch space.
+        Updated in place.
+    lanes : (d, lane_size(nc)) float64
+        One lane per field, updated in place.
+    t : float
+        Tick time, seconds; a time before the filter's counts as no time elapsed.
+    y : (d,) float64
+        The received sample (NaN everywhere when nothing arrived).
+    out : (d,) float64
+        Output: the value to render per field.
+
+    Returns
+    -------
+    int
+        Number of fields accepted.
+    """
+    m = int(hdr[H_M])
+    nc = int(hdr[H_NC])
+    gated = hdr[H_GATED] != 0.0
+    dt = t - hdr[H_T]
+    if dt > 0.0:
+        hdr[H_T] = t
+    else:
+        dt = 0.0
+    fu = hdr[H_FU : H_FU + 11]
+    if dt != hdr[H_DT]:
+        transition_entries(m, dt, lanes[0, L_TAU], fu)
+        hdr[H_DT] = dt
+    work = hdr[H_WORK : H_WORK + 29]
+    tc = hdr[H_T]
+    n_acc = 0
+    for a in range(lanes.shape[0]):
+        v, ok = gated_tick(m, nc, gated, lanes[a], fu, tc, y[a], work)
+        out[a] = v
+        if ok:
+            n_acc += 1
+    return n_acc
 
 
 def tick_steps(t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -344,29 +534,3 @@ def kalman_lanes(m, nc, gated, lanes, values, t, step_index, steps, out):  # pra
                 last = k
             y, _ = gated_tick(m, nc, gated, lane, fu, t[i], values[j, i], work)
             out[j, i] = y
-
-
-@njit(cache=True, nogil=True, error_model="numpy")
-def linear_lanes(specs, values, t, out):  # pragma: no cover - compiled
-    """:class:`LinearPredictor` on every lane: ``specs`` (L, 4) ``[y2, t2, slope, horizon]``, ``values`` (L, n)."""
-    n = t.shape[0]
-    for j in range(specs.shape[0]):
-        y2 = specs[j, 0]
-        t2 = specs[j, 1]
-        slope = specs[j, 2]
-        h = specs[j, 3]
-        tc = t[0]
-        for i in range(n):
-            if t[i] > tc:
-                tc = t[i]
-            v = values[j, i]
-            if -MAX_ABS <= v <= MAX_ABS:
-                dt = tc - t2
-                if dt > 0.0:
-                    slope = (v - y2) / dt
-                y2 = v
-                t2 = tc
-                out[j, i] = v
-                continue
-            tau = tc - t2
-            out[j, i] = y2 + slope * (tau if tau < h else h)

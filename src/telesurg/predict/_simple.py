@@ -1,7 +1,8 @@
 """Model-free baselines: zero-order hold and linear extrapolation.
 
 Both accept every usable (finite, ``|v| <= MAX_ABS``) field and drop the rest;
-they never reject a finite corrupted value.  Fields are independent.
+they never reject a finite corrupted value.  Fields are independent; their
+compiled ticks are in :mod:`telesurg.predict._simple_kernel`.
 """
 
 from __future__ import annotations
@@ -10,25 +11,14 @@ import math
 
 import numpy as np
 
-from ._base import (
-    MAX_ABS,
-    Predictor,
-    as_values,
-    check_name,
-    check_start,
-    not_ready,
-    per_field,
-    positive,
-    usable,
-    wrong_length,
-)
+from telesurg._validation import check_name, per_field, positive
+
+from ._base import LanePredictor, check_start
 
 __all__ = ["HoldPredictor", "LinearPredictor"]
 
-_BIG = MAX_ABS
 
-
-class HoldPredictor(Predictor):
+class HoldPredictor(LanePredictor):
     """Zero-order hold: render the last accepted value of each field.
 
     Parameters
@@ -42,7 +32,8 @@ class HoldPredictor(Predictor):
     -----
     ``cov`` is ``diag(drift_var_per_s * age_s)`` where ``age_s`` is the time
     since the field's last accepted value (a random-walk model of the signal;
-    zero for an accepted field, and always zero with the default).
+    zero for an accepted field, and always zero with the default).  The rule
+    itself is :func:`telesurg.predict._simple_kernel._hold_tick`.
     """
 
     def __init__(self, drift_var_per_s: float | tuple[float, ...] = 0.0, name: str = "hold") -> None:
@@ -50,77 +41,45 @@ class HoldPredictor(Predictor):
         self.name = name
 
     def reset(self, y0: np.ndarray, t0_s: float) -> None:
+        from . import _simple_kernel as sk
+
         owner = type(self).__name__
         check_name(owner, self.name)
         values, t0 = check_start(owner, y0, t0_s)
-        d = len(values)
-        self._drift = per_field(owner, "drift_var_per_s", self.drift_var_per_s, d, "non_negative")
-        self._d = d
-        self._last = values
-        self._t_last = [t0] * d
-        self._t = t0
-        self._acc = [False] * d
-        self.accepted = False
-        self._ready = True
-
-    def step(self, t_s: float, y: np.ndarray | None, aux: np.ndarray | None = None) -> np.ndarray:
-        if not self._ready:
-            raise not_ready(type(self).__name__)
-        if t_s > self._t:
-            self._t = t_s
-        t = self._t
-        last = self._last
-        d = self._d
-        if y is None:
-            self._acc = [False] * d
-            self.accepted = False
-            return np.array(last)
-        ys = as_values(y)
-        if len(ys) != d:
-            raise wrong_length(type(self).__name__, len(ys), d)
-        acc = [False] * d
-        t_last = self._t_last
-        for a in range(d):
-            v = ys[a]
-            if -_BIG <= v <= _BIG:
-                last[a] = v
-                t_last[a] = t
-                acc[a] = True
-        self._acc = acc
-        self.accepted = all(acc)
-        return np.array(last)
+        self._drift = np.array(per_field(owner, "drift_var_per_s", self.drift_var_per_s, len(values), "non_negative"))
+        lanes = np.zeros((len(values), sk.HOLD_LANE))
+        lanes[:, sk.H_VALUE] = values
+        lanes[:, sk.H_TIME] = t0
+        self._start(sk.hold_step, np.array([t0]), lanes)
 
     @property
     def cov(self) -> np.ndarray:
-        if not self._ready:
-            raise not_ready(type(self).__name__)
-        age = np.subtract(self._t, self._t_last)
-        return np.diag(np.asarray(self._drift) * age)
+        from ._simple_kernel import H_TIME
+
+        hdr, lanes = self._checked_state()
+        return np.diag(self._drift * (hdr[0] - lanes[:, H_TIME]))
 
     @property
     def accepted_fields(self) -> np.ndarray:
-        if not self._ready:
-            raise not_ready(type(self).__name__)
-        return np.array(self._acc, dtype=bool)
+        from ._simple_kernel import H_ACC
+
+        return self._checked_state()[1][:, H_ACC] != 0.0
 
     def _batch_key(self) -> tuple[object, ...]:
         return ("hold",)
-
-    def _lane_spec(self, field: int) -> tuple[float, ...]:
-        return (self._last[field],)
 
     @classmethod
     def _batch_run(
         cls, key: tuple[object, ...], specs: np.ndarray, values: np.ndarray, arrived: np.ndarray, t: np.ndarray
     ) -> np.ndarray:
-        n, L = values.shape
-        ok = arrived & usable(values)
-        newest = np.maximum.accumulate(np.where(ok, np.arange(n)[:, None], -1), axis=0)
-        held = values[np.maximum(newest, 0), np.arange(L)[None, :]]
-        return np.where(newest >= 0, held, specs[:, 0][None, :])
+        from ._simple_kernel import hold_lanes
+
+        lanes, vals, out = cls._as_lanes(specs, values, arrived)
+        hold_lanes(lanes, vals, np.ascontiguousarray(t, dtype=np.float64), out)
+        return out.T
 
 
-class LinearPredictor(Predictor):
+class LinearPredictor(LanePredictor):
     """Linear extrapolation from the last two accepted values of each field.
 
     The slope is ``(y2 - y1) / (t2 - t1)`` over the two newest accepted values
@@ -140,6 +99,7 @@ class LinearPredictor(Predictor):
     Notes
     -----
     ``cov`` is ``diag(drift_var_per_s * age_s)`` as for :class:`HoldPredictor`.
+    The rule itself is :func:`telesurg.predict._simple_kernel._linear_tick`.
     """
 
     def __init__(
@@ -153,83 +113,41 @@ class LinearPredictor(Predictor):
         self.name = name
 
     def reset(self, y0: np.ndarray, t0_s: float) -> None:
+        from . import _simple_kernel as sk
+
         owner = type(self).__name__
         check_name(owner, self.name)
         values, t0 = check_start(owner, y0, t0_s)
-        d = len(values)
-        self._horizon = math.inf if self.horizon_s is None else positive(owner, "horizon_s", self.horizon_s)
-        self._drift = per_field(owner, "drift_var_per_s", self.drift_var_per_s, d, "non_negative")
-        self._d = d
-        self._y2 = values
-        self._t2 = [t0] * d
-        self._slope = [0.0] * d
-        self._t = t0
-        self._acc = [False] * d
-        self.accepted = False
-        self._ready = True
-
-    def step(self, t_s: float, y: np.ndarray | None, aux: np.ndarray | None = None) -> np.ndarray:
-        if not self._ready:
-            raise not_ready(type(self).__name__)
-        if t_s > self._t:
-            self._t = t_s
-        t = self._t
-        d = self._d
-        y2, t2, slope, h = self._y2, self._t2, self._slope, self._horizon
-        acc = [False] * d
-        out = [0.0] * d
-        ys = None
-        if y is not None:
-            ys = as_values(y)
-            if len(ys) != d:
-                raise wrong_length(type(self).__name__, len(ys), d)
-        for a in range(d):
-            if ys is not None:
-                v = ys[a]
-                if -_BIG <= v <= _BIG:
-                    dt = t - t2[a]
-                    # a second value at the same time replaces the first, slope kept
-                    if dt > 0.0:
-                        slope[a] = (v - y2[a]) / dt
-                    y2[a] = v
-                    t2[a] = t
-                    acc[a] = True
-                    out[a] = v
-                    continue
-            tau = t - t2[a]
-            out[a] = y2[a] + slope[a] * (tau if tau < h else h)
-        self._acc = acc
-        self.accepted = ys is not None and all(acc)
-        return np.array(out)
+        horizon = math.inf if self.horizon_s is None else positive(owner, "horizon_s", self.horizon_s)
+        self._drift = np.array(per_field(owner, "drift_var_per_s", self.drift_var_per_s, len(values), "non_negative"))
+        lanes = np.zeros((len(values), sk.LINEAR_LANE))
+        lanes[:, sk.L_Y2] = values
+        lanes[:, sk.L_T2] = t0
+        lanes[:, sk.L_HORIZON] = horizon
+        self._start(sk.linear_step, np.array([t0]), lanes)
 
     @property
     def cov(self) -> np.ndarray:
-        if not self._ready:
-            raise not_ready(type(self).__name__)
-        age = np.subtract(self._t, self._t2)
-        return np.diag(np.asarray(self._drift) * age)
+        from ._simple_kernel import L_T2
+
+        hdr, lanes = self._checked_state()
+        return np.diag(self._drift * (hdr[0] - lanes[:, L_T2]))
 
     @property
     def accepted_fields(self) -> np.ndarray:
-        if not self._ready:
-            raise not_ready(type(self).__name__)
-        return np.array(self._acc, dtype=bool)
+        from ._simple_kernel import L_ACC
+
+        return self._checked_state()[1][:, L_ACC] != 0.0
 
     def _batch_key(self) -> tuple[object, ...]:
         return ("linear",)
-
-    def _lane_spec(self, field: int) -> tuple[float, ...]:
-        return (self._y2[field], self._t2[field], self._slope[field], self._horizon)
 
     @classmethod
     def _batch_run(
         cls, key: tuple[object, ...], specs: np.ndarray, values: np.ndarray, arrived: np.ndarray, t: np.ndarray
     ) -> np.ndarray:
-        from ._kalman_kernel import linear_lanes  # compiled, the per-step arithmetic above
+        from ._simple_kernel import linear_lanes
 
-        vals = np.ascontiguousarray(np.where(arrived, values, np.nan).T)
-        out = np.empty_like(vals)
-        if vals.shape[1]:
-            linear_lanes(np.ascontiguousarray(specs, dtype=np.float64), vals,
-                         np.ascontiguousarray(t, dtype=np.float64), out)
+        lanes, vals, out = cls._as_lanes(specs, values, arrived)
+        linear_lanes(lanes, vals, np.ascontiguousarray(t, dtype=np.float64), out)
         return out.T

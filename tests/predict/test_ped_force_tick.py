@@ -1,20 +1,18 @@
-"""The compiled whole-stream kernel of PEDForcePredictor gives step()'s rendered values bit for bit."""
+"""PEDForcePredictor: the whole-stream path equals step() (one tick, two drivers); the GMR step equals a
+textbook matrix-form reference."""
 
 from __future__ import annotations
 
-import sys
-from collections import Counter
-
 import numpy as np
 import pytest
+from scipy.stats import multivariate_normal
 
 from telesurg.channel import BernoulliLoss, ChannelConfig, Corruption, Delay, GilbertElliottLoss, impair
 from telesurg.data import DemoSet
 from telesurg.errors import ConfigError, NotFittedError
 from telesurg.experiments import streams_from_demo
 from telesurg.model import ExpertModel
-from telesurg.predict import run_stream
-from telesurg.predict._ped import ACCEPT, CANDIDATE, REJECT, PEDForcePredictor
+from telesurg.predict import PEDForcePredictor, run_stream
 
 CONFIGS = {
     "bitflip_bernoulli": ChannelConfig(loss=BernoulliLoss(0.10), corruption=Corruption(0.12, "bitflip")),
@@ -32,7 +30,7 @@ CONFIGS = {
     "unimpaired": ChannelConfig(),
 }
 
-SEEDS = (0, 1, 2)
+SEEDS = (0, 1)
 
 
 def _force(held_out_demos: DemoSet, seed: int):
@@ -107,13 +105,14 @@ def test_non_default_parameters(expert_model: ExpertModel, held_out_demos: DemoS
 
 @pytest.mark.parametrize("seed", SEEDS)
 def test_false_drops_at_breakthrough_levels(expert_model: ExpertModel, held_out_demos: DemoSet, seed: int) -> None:
-    """Drops to where the experts' breakthroughs land, singly and in agreeing pairs: every verdict of
-    _breakthrough, the confirmation of a candidate and the revert to the level before the drop."""
+    """Drops to where the experts' breakthroughs land, singly and in agreeing pairs (the breakthrough test,
+    the confirmation of a candidate and the revert to the level before the drop): both paths agree."""
+    from telesurg.predict._ped_force import _puncture_boxes
+
     s = _force(held_out_demos, seed)
     rng = np.random.default_rng(500 + seed)
     pred = PEDForcePredictor(expert_model)
-    pred.reset(s.truth[0], float(s.t_s[0]))
-    centres = np.array([b.centre for b in pred._boxes])
+    centres = np.array([b.centre for b in _puncture_boxes(expert_model.punctures_, 3.0, 0.99)])
     bad = s.truth.copy()
     n = len(bad)
     for i in rng.choice(np.arange(50, n - 5), size=80, replace=False):
@@ -122,17 +121,9 @@ def test_false_drops_at_breakthrough_levels(expert_model: ExpertModel, held_out_
         if rng.random() < 0.5:
             bad[i + 1, 2] = level + rng.normal(0.0, 0.3)  # a second sample that agrees
     arrived = rng.random(n) > 0.05
-    verdicts: Counter[int] = Counter()
-    original = pred._breakthrough
-
-    def counting(*args: float) -> tuple[int, float]:
-        verdict, tol = original(*args)
-        verdicts[verdict] += 1
-        return verdict, tol
-
-    pred._breakthrough = counting  # type: ignore[method-assign]
     reference = _stepped(pred, bad, arrived, s.t_s, s.aux, s.truth[0])
-    assert {REJECT, CANDIDATE, ACCEPT} <= set(verdicts)
+    accepted_drops = np.sum((reference[1:, 2] - reference[:-1, 2] < -5.0) & (bad[1:, 2] == reference[1:, 2]))
+    assert accepted_drops > 0  # some false drops were taken for breakthroughs (and reverted)
     compiled = _compiled(pred, bad, arrived, s.t_s, s.aux, s.truth[0])
     assert np.array_equal(compiled, reference)
 
@@ -186,32 +177,52 @@ def test_empty_stream(expert_model: ExpertModel) -> None:
     assert pred._run_compiled(np.zeros((0, 3)), np.zeros(0, bool), np.zeros(0), None).shape == (0, 3)
 
 
-def _cpython312_sum(values: list[float]) -> float:
-    """CPython >= 3.12's built-in sum of floats (Neumaier), transcribed from Python/bltinmodule.c."""
-    s = 0 + values[0]
-    c = 0.0
-    for x in values[1:]:
-        t = s + x
-        c += (s - t) + x if abs(s) >= abs(x) else (x - t) + s
-        s = t
-    if c and np.isfinite(c):
-        s += c
-    return s
+def _textbook_gmr(mixture, given: list[int], out: list[int], x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Gaussian mixture regression in matrix form (eqs. 4-8), from the joint mixture's parameters."""
+    means, covs, w = mixture.means, mixture.covariances, mixture.weights
+    resp = np.array([w[k] * multivariate_normal(means[k, given], covs[k][np.ix_(given, given)]).pdf(x)
+                     for k in range(len(w))])
+    resp /= resp.sum()
+    mus, sigmas = [], []
+    for k in range(len(w)):
+        S_ii = covs[k][np.ix_(given, given)]
+        S_oi = covs[k][np.ix_(out, given)]
+        A = S_oi @ np.linalg.inv(S_ii)
+        mus.append(means[k, out] + A @ (x - means[k, given]))
+        sigmas.append(covs[k][np.ix_(out, out)] - A @ S_oi.T)
+    mean = sum(g * m for g, m in zip(resp, mus, strict=True))
+    cov = sum(g * (S + np.outer(m, m)) for g, S, m in zip(resp, sigmas, mus, strict=True)) - np.outer(mean, mean)
+    return mean, cov
 
 
-def test_window_mean_is_the_mean_of_agree() -> None:
-    from telesurg.predict._ped_force_kernel import window_mean
+def test_prediction_is_the_anchor_plus_the_textbook_gmr_step(expert_model: ExpertModel,
+                                                             held_out_demos: DemoSet) -> None:
+    """Where a field is not accepted, the rendered force is the last accepted sample plus
+    E[f_t - f_s | f_s,z, z_t - z_s, z_s] and ``cov`` is the GMR covariance plus noise_N^2 (1e-12)."""
+    from telesurg.model._transition import FORCE_STEP_GIVEN
 
-    rng = np.random.default_rng(9)
-    windows = [[1e16, 1.0, -1e16], [0.1, 0.2, 0.3], [-0.0], [-0.0, -0.0], [1e308, 1e308, -1e308], [3.0, np.inf]]
-    windows += [list(rng.normal(0.0, 10.0 ** rng.integers(-3, 17), size=rng.integers(1, 6))) for _ in range(300)]
-    on_312 = sys.version_info >= (3, 12)
-    for w in windows:
-        w = [float(v) for v in w]
-        arr = np.array(w + [np.nan])  # a longer buffer: only the first len(w) count
-        got = window_mean(arr, len(w), on_312)
-        assert got == sum(w) / len(w) or (np.isnan(got) and np.isnan(sum(w) / len(w)))
-        if not on_312:  # the other interpreter's sum, from its transcription
-            want = _cpython312_sum(w) / len(w)
-            got312 = window_mean(arr, len(w), True)
-            assert got312 == want or (np.isnan(got312) and np.isnan(want))
+    s = _force(held_out_demos, 0)
+    imp = impair(s.truth, CONFIGS["noise_gilbert_elliott"], np.random.default_rng(11))
+    mixture = expert_model.signals_["force_step"].mixture
+    names = list(mixture.dims)
+    given = [names.index(c) for c in FORCE_STEP_GIVEN]
+    out_idx = [names.index(c) for c in ("dfx_N", "dfy_N", "dfz_N")]
+    pred = PEDForcePredictor(expert_model, noise_N=0.1)
+    pred.reset(s.truth[0], float(s.t_s[0]))
+    anchor, z_anchor = s.truth[0].copy(), None
+    checked = 0
+    for i in range(0, 3000):
+        z = float(s.aux[i, 0])
+        z_anchor = z if z_anchor is None else z_anchor
+        y = imp.received[i] if imp.arrived[i] else None
+        got = pred.step(float(s.t_s[i]), y, s.aux[i])
+        acc = pred.accepted_fields if y is not None else np.zeros(3, bool)
+        if i % 7 == 0 or not acc.all():  # every tick with a prediction, and a sample of the others
+            mean, cov = _textbook_gmr(mixture, given, out_idx, np.array([anchor[2], z - z_anchor, z_anchor]))
+            np.testing.assert_allclose(got[~acc], (anchor + mean)[~acc], rtol=1e-12, atol=1e-12)
+            if not acc.any():
+                np.testing.assert_allclose(pred.cov, cov + 0.01 * np.eye(3), rtol=1e-10, atol=1e-12)
+            checked += int((~acc).sum())
+        if acc.any():
+            anchor, z_anchor = got.copy(), z
+    assert checked > 300

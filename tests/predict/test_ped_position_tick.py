@@ -1,15 +1,10 @@
-"""PED's position kernel gives run_stream's result bit for bit, and the kernels' cache stamps are current."""
+"""PED's position predictor: the whole-stream path equals step() (one tick, two drivers)."""
 
 from __future__ import annotations
-
-import hashlib
-import importlib
-from pathlib import Path
 
 import numpy as np
 import pytest
 
-import telesurg
 from telesurg.channel import (
     BernoulliLoss,
     ChannelConfig,
@@ -24,8 +19,7 @@ from telesurg.errors import NotFittedError
 from telesurg.experiments import streams_from_demo
 from telesurg.experiments._protocol import with_handshake
 from telesurg.model import ExpertModel
-from telesurg.predict import GatedKalmanPredictor, run_batch, run_stream
-from telesurg.predict._ped import PEDPositionPredictor
+from telesurg.predict import GatedKalmanPredictor, PEDPositionPredictor, run_batch, run_stream
 
 NOISE = {"noise_scale": 1.0, "noise_lo": 10.0, "noise_hi": 50.0}
 CONFIGS = {
@@ -70,12 +64,10 @@ def test_the_kernel_runs_the_expert_term(expert_model: ExpertModel, position) ->
     assert np.count_nonzero(ped[:, 2] != gated[:, 2]) > 10
 
 
-def test_a_filter_without_a_kernel_runs_step_by_step(expert_model: ExpertModel, position) -> None:
+def test_a_constant_acceleration_filter_runs_compiled_too(expert_model: ExpertModel, position) -> None:
     s = position
     imp = impair(s.truth, CONFIGS["noise_bernoulli"], np.random.default_rng(0))
     pred = PEDPositionPredictor(expert_model, filter_params={**FILTER, "model": "ca", "q": 1e7})
-    pred.reset(s.truth[0], float(s.t_s[0]))
-    assert pred._run_compiled(imp.received, imp.arrived, s.t_s, s.aux) is None
     np.testing.assert_array_equal(run_batch(pred, [imp], s.t_s, aux=[s.aux])[0],
                                   run_stream(pred, imp, s.t_s, aux=s.aux))
 
@@ -84,17 +76,3 @@ def test_compiled_run_needs_reset(expert_model: ExpertModel, position) -> None:
     s = position
     with pytest.raises(NotFittedError):
         PEDPositionPredictor(expert_model)._run_compiled(s.truth, np.ones(s.n, bool), s.t_s, s.aux)
-
-
-KERNEL_MODULES = ["telesurg.predict._ped_position_kernel", "telesurg.predict._ped_force_kernel"]
-
-
-@pytest.mark.parametrize("module", KERNEL_MODULES)
-def test_kernel_cache_stamps_are_current(module: str) -> None:
-    """Numba's cache does not see edits to a callee's module: the caller stamps its callees' sources."""
-    mod = importlib.import_module(module)
-    root = Path(telesurg.__file__).parent.parent
-    for rel, stamp in mod.CALLEE_SOURCES.items():
-        now = hashlib.sha256((root / rel).read_bytes()).hexdigest()[:16]
-        assert now == stamp, (f"{rel} changed: update {module}.CALLEE_SOURCES[{rel!r}] to {now!r} "
-                              "(editing the stamp also invalidates the numba cache of the caller)")
