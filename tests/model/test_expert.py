@@ -96,3 +96,18 @@ def test_fit_rejects_bad_parameters(expert_demos: DemoSet) -> None:
         ExpertModel().fit(expert_demos[:1])
     with pytest.raises(ConfigError, match="bic_spacing_mm"):
         ExpertModel(bic_spacing_mm=-1.0).fit(expert_demos)
+
+
+def test_sklearn_clone_copies_the_parameters_and_not_the_fit(expert_model: ExpertModel) -> None:
+    from sklearn.base import clone
+
+    tuned = ExpertModel(kmax=4, grid_step_mm=1.0, bic_spacing_mm=None, random_state=3)
+    copy = clone(tuned)
+    assert type(copy) is ExpertModel and copy is not tuned
+    assert copy.get_params(deep=True) == tuned.get_params(deep=False)
+    fresh = clone(expert_model)
+    assert fresh.get_params() == expert_model.get_params()
+    assert not hasattr(fresh, "signals_")  # unfitted: clone builds a new estimator from the parameters
+    assert fresh.set_params(kmax=3, n_init=2) is fresh and (fresh.kmax, fresh.n_init) == (3, 2)
+    with pytest.raises(ConfigError, match="unknown parameter"):
+        fresh.set_params(k_max=3)

@@ -95,6 +95,11 @@ class ExpertPrediction:
         return self._pack.unpack(self._out, 2)
 
 
+#: ExpertModel's constructor parameters, in order.
+_PARAMS = ("kmax", "grid_step_mm", "bic_spacing_mm", "n_init", "reg_covar", "contact_force_N", "band_fraction",
+           "random_state")
+
+
 class ExpertModel:
     """Expert model of trocar insertion learned from demonstrations.
 
@@ -194,18 +199,35 @@ class ExpertModel:
         self.random_state = random_state
 
     # ------------------------------------------------------------------ fit
-    def get_params(self) -> dict[str, Any]:
-        """Constructor parameters (the preprocessing settings saved in the model file)."""
-        return {
-            "kmax": self.kmax,
-            "grid_step_mm": self.grid_step_mm,
-            "bic_spacing_mm": self.bic_spacing_mm,
-            "n_init": self.n_init,
-            "reg_covar": self.reg_covar,
-            "contact_force_N": self.contact_force_N,
-            "band_fraction": self.band_fraction,
-            "random_state": self.random_state,
-        }
+    def get_params(self, deep: bool = True) -> dict[str, Any]:
+        """Constructor parameters (the preprocessing settings saved in the model file).
+
+        Parameters
+        ----------
+        deep : bool, default True
+            Accepted for the scikit-learn contract (:func:`sklearn.base.clone`);
+            no parameter is itself an estimator, so it changes nothing.
+
+        Returns
+        -------
+        dict
+        """
+        return {name: getattr(self, name) for name in _PARAMS}
+
+    def set_params(self, **params: Any) -> ExpertModel:
+        """Set constructor parameters (scikit-learn contract); fitted attributes are kept until the next fit.
+
+        Raises
+        ------
+        ConfigError
+            For a name that is not a parameter.
+        """
+        unknown = sorted(set(params) - set(_PARAMS))
+        if unknown:
+            raise ConfigError(f"ExpertModel.set_params: unknown parameter(s) {unknown}; expected some of {list(_PARAMS)}")
+        for name, value in params.items():
+            setattr(self, name, value)
+        return self
 
     def fit(self, demos: DemoSet, *, progress: Callable[[str], None] | None = None) -> ExpertModel:
         """Align the demonstrations and fit every signal group.
