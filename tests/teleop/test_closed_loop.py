@@ -10,8 +10,7 @@ import numpy as np
 import pytest
 
 from telesurg.errors import ConfigError
-from telesurg.haptics import AssistanceParams, FeedbackMode
-from telesurg.haptics._assistance import FLAG_DEPTH_WALL
+from telesurg.haptics import FLAG_DEPTH_WALL, AssistanceParams, FeedbackMode
 from telesurg.kinematics import DEFAULT_MOTION_SCALE, master_q_from_stylus_pose, rotation_z
 from telesurg.model import ExpertModel
 from telesurg.teleop._closed_loop import _DEFAULT_MOTION_SCALE, TRACE_COLUMNS, ClosedLoop, ClosedLoopConfig, TrialResult

@@ -196,8 +196,8 @@ def test_master_sees_contact_and_breakthrough_in_the_states() -> None:
     assert dev.seen[-1] == pytest.approx((0.013, 2.0, -1.0, 1.5, -0.5, 0.009, 0.011))
     # HA renders the reaction of the received force, scaled; the device gets it in its own axes.
     fs = master.renderer.scaling.force_scale
-    assert master.rendered[2] == pytest.approx(-fs * 1.0)
-    np.testing.assert_allclose(dev.forces[-1], MAPPING.master2port.T @ master.rendered[:3], atol=1e-15)
+    assert master.rendered.force_N[2] == pytest.approx(-fs * 1.0)
+    np.testing.assert_allclose(dev.forces[-1], MAPPING.master2port.T @ master.rendered.force_N, atol=1e-15)
     # a contact threshold ignores small forces
     quiet = MasterStation(Stylus(pose), HapticRenderer("HA"), mapping=MAPPING, contact_force_N=1.0)
     quiet.reset()
@@ -212,11 +212,11 @@ def test_master_holds_a_missing_state_without_a_predictor() -> None:
     master = MasterStation(Stylus(pose), HapticRenderer("HA"), mapping=MAPPING)
     master.reset()
     master.tick(0.0, state(fz=12.0, depth=5.0))
-    before = master.rendered.copy()
+    before = master.rendered.force_N.copy()
     assert not master.force_predicted
     master.tick(0.001, None)
     assert master.force_predicted
-    np.testing.assert_array_equal(master.rendered, before)
+    np.testing.assert_array_equal(master.rendered.force_N, before)
 
 
 def test_force_predictor_fills_missing_and_rejected_states(expert_model: ExpertModel) -> None:
@@ -227,11 +227,11 @@ def test_force_predictor_fills_missing_and_rejected_states(expert_model: ExpertM
     fs = master.renderer.scaling.force_scale
     for k in range(50):  # contact, then a steady 5 N: accepted, rendered as received
         master.tick(k * DT, state(fz=5.0 if k else 0.5, depth=2.0))
-    assert not master.force_predicted and master.rendered[2] == pytest.approx(-fs * 5.0)
+    assert not master.force_predicted and master.rendered.force_N[2] == pytest.approx(-fs * 5.0)
     master.tick(0.050, state(fz=55.0, depth=2.0))  # a gross error in one sample: rejected
-    assert master.force_predicted and master.rendered[2] == pytest.approx(-fs * 5.0, abs=fs * 1.0)
+    assert master.force_predicted and master.rendered.force_N[2] == pytest.approx(-fs * 5.0, abs=fs * 1.0)
     master.tick(0.051, None)  # nothing arrived: predicted
-    assert master.force_predicted and master.rendered[2] == pytest.approx(-fs * 5.0, abs=fs * 1.0)
+    assert master.force_predicted and master.rendered.force_N[2] == pytest.approx(-fs * 5.0, abs=fs * 1.0)
     master.tick(0.052, state(fz=5.0, depth=2.0))
     assert not master.force_predicted
 

@@ -3,7 +3,8 @@ saturation to the device's limits and a time-domain passivity guard.
 
 Three conditions (the paper's study, section 3.2), named by condition:
 ``NA`` (no haptic feedback), ``HA`` (force reflection), ``PEDA`` (force
-reflection plus PED assistance).  See :mod:`telesurg.haptics._assistance`.
+reflection plus PED assistance).  See :mod:`telesurg.haptics._renderer` (the law
+and the renderer) and :mod:`telesurg.haptics._expert_region` (the expert region).
 
 Example
 -------
@@ -13,25 +14,42 @@ Example
 [0.0, 0.0, 0.0]
 """
 
-from telesurg.haptics._assistance import (
-    AssistanceBand,
-    AssistanceParams,
+from telesurg.haptics._expert_region import AssistanceBand, AssistanceParams, PEDAssistance, band_excess
+from telesurg.haptics._passivity import TimeDomainPassivity
+from telesurg.haptics._renderer import (
+    FLAG_DEPTH_WALL,
+    FLAG_DEVIATION_BAND,
+    FLAG_FORCE_BAND,
+    FLAG_FORCE_SATURATED,
+    FLAG_PASSIVITY_FORCE,
+    FLAG_PASSIVITY_TORQUE,
+    FLAG_TORQUE_BAND,
+    FLAG_TORQUE_SATURATED,
+    MOTION_SIZE,
     FeedbackMode,
     HapticOutput,
     HapticRenderer,
-    PEDAssistance,
-    band_excess,
+    OutputViews,
 )
-from telesurg.haptics._passivity import TimeDomainPassivity
 from telesurg.haptics._scaling import ForceScaling, saturate_norm
 
 __all__ = [
+    "FLAG_DEPTH_WALL",
+    "FLAG_DEVIATION_BAND",
+    "FLAG_FORCE_BAND",
+    "FLAG_FORCE_SATURATED",
+    "FLAG_PASSIVITY_FORCE",
+    "FLAG_PASSIVITY_TORQUE",
+    "FLAG_TORQUE_BAND",
+    "FLAG_TORQUE_SATURATED",
+    "MOTION_SIZE",
     "AssistanceBand",
     "AssistanceParams",
     "FeedbackMode",
     "ForceScaling",
     "HapticOutput",
     "HapticRenderer",
+    "OutputViews",
     "PEDAssistance",
     "TimeDomainPassivity",
     "band_excess",

@@ -40,8 +40,8 @@ __all__ = [
     "device_from_port",
     "geometry",
     "home_rotation",
+    "master_motion",
     "pack_geometry",
-    "renderer_input",
     "slave_target",
     "stylus_state",
     "tip_in_port",
@@ -306,36 +306,24 @@ def _rotation_from_home(pose: np.ndarray, m2p: np.ndarray, r_home: np.ndarray,
 
 
 @njit(cache=True, nogil=True)
-def renderer_input(fx: float, fy: float, fz: float, tx: float, ty: float, tz: float, depth: float, dev_x: float,
-                   dev_y: float, in_tissue: float, pose: np.ndarray, twist: np.ndarray, differentiate: bool,
-                   dt: float, geo: np.ndarray, inp: np.ndarray) -> None:  # pragma: no cover - compiled
-    """The haptic renderer's input vector ``inp`` (22,): the slave's state and the master's motion.
+def master_motion(pose: np.ndarray, twist: np.ndarray, differentiate: bool, dt: float, geo: np.ndarray,
+                  motion: np.ndarray) -> None:  # pragma: no cover - compiled
+    """The master's motion in port axes ``motion`` (12,) of the stylus's pose and twist.
 
-    Layout of :meth:`telesurg.haptics.HapticRenderer.render_into` (``IN_*``;
-    the station checks it): ``inp[0:10]`` the slave's wrench, depth, lateral
-    deviation from the entry point and in-tissue flag; then, from the
-    stylus's ``pose`` (4, 4; mm) and ``twist`` (6,: mm/s, rad/s) in the
-    master base, all in port axes: ``inp[10:13]`` velocity (mm/s),
-    ``inp[13:16]`` angular velocity (rad/s), ``inp[16:19]`` position from
-    the master reference (mm), ``inp[19:22]`` the rotation from the home
-    orientation as a rotation vector (rad).  With ``differentiate`` the
-    velocities are the differences of position and rotation vector from the
-    values ``inp`` holds (the last tick's) over ``dt``, and ``twist`` is not read.
+    From the stylus's ``pose`` (4, 4; mm) and ``twist`` (6,: mm/s, rad/s) in
+    the master base: ``motion[0:3]`` velocity (mm/s), ``motion[3:6]`` angular
+    velocity (rad/s), ``motion[6:9]`` position from the master reference
+    (mm), ``motion[9:12]`` the rotation from the home orientation as a
+    rotation vector (rad) -- the master motion of
+    :meth:`telesurg.haptics.HapticRenderer.pack_input`.  With
+    ``differentiate`` the velocities are the differences of position and
+    rotation vector from the values ``motion`` holds (the last tick's) over
+    ``dt``, and ``twist`` is not read.
     """
-    inp[0] = fx
-    inp[1] = fy
-    inp[2] = fz
-    inp[3] = tx
-    inp[4] = ty
-    inp[5] = tz
-    inp[6] = depth
-    inp[7] = dev_x
-    inp[8] = dev_y
-    inp[9] = in_tissue
-    iv = 10
-    iw = 13
-    ip = 16
-    ia = 19
+    iv = 0
+    iw = 3
+    ip = 6
+    ia = 9
     m2p = geo[G_M2P : G_M2P + 9].reshape((3, 3))
     r_home = geo[G_R_HOME : G_R_HOME + 9].reshape((3, 3))
     d0 = pose[0, 3] - 1e3 * geo[G_M_REF]
@@ -344,22 +332,22 @@ def renderer_input(fx: float, fy: float, fz: float, tx: float, ty: float, tz: fl
     for i in range(3):
         pos = m2p[i, 0] * d0 + m2p[i, 1] * d1 + m2p[i, 2] * d2
         if differentiate:
-            inp[iv + i] = (pos - inp[ip + i]) / dt
+            motion[iv + i] = (pos - motion[ip + i]) / dt
         else:
-            inp[iv + i] = m2p[i, 0] * twist[0] + m2p[i, 1] * twist[1] + m2p[i, 2] * twist[2]
-            inp[iw + i] = m2p[i, 0] * twist[3] + m2p[i, 1] * twist[4] + m2p[i, 2] * twist[5]
-        inp[ip + i] = pos
+            motion[iv + i] = m2p[i, 0] * twist[0] + m2p[i, 1] * twist[1] + m2p[i, 2] * twist[2]
+            motion[iw + i] = m2p[i, 0] * twist[3] + m2p[i, 1] * twist[4] + m2p[i, 2] * twist[5]
+        motion[ip + i] = pos
     rv = np.empty(3)
     _rotation_from_home(pose, m2p, r_home, rv)
     for i in range(3):
         if differentiate:
-            inp[iw + i] = (rv[i] - inp[ia + i]) / dt
-        inp[ia + i] = rv[i]
+            motion[iw + i] = (rv[i] - motion[ia + i]) / dt
+        motion[ia + i] = rv[i]
 
 
 @njit(cache=True, nogil=True)
-def device_from_port(out: np.ndarray, geo: np.ndarray, force: np.ndarray) -> None:  # pragma: no cover - compiled
-    """The rendered force on the hand (``out[0:3]``, port axes) in the master base: ``force`` (3,), N."""
+def device_from_port(force_in_port: np.ndarray, geo: np.ndarray, force: np.ndarray) -> None:  # pragma: no cover
+    """A force (3,) in port axes (the rendered force on the hand) in the master base: ``force`` (3,), N."""
     m2p = geo[G_M2P : G_M2P + 9].reshape((3, 3))
     for i in range(3):
-        force[i] = m2p[0, i] * out[0] + m2p[1, i] * out[1] + m2p[2, i] * out[2]
+        force[i] = m2p[0, i] * force_in_port[0] + m2p[1, i] * force_in_port[1] + m2p[2, i] * force_in_port[2]

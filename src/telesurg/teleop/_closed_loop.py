@@ -476,7 +476,7 @@ class ClosedLoop:
         step_times_ns: list[int] | None,
     ) -> TrialResult:
         """Engage both ends, then tick master, channel, slave at 1 kHz; locals only in the hot path."""
-        from telesurg.haptics._assistance import (
+        from telesurg.haptics import (
             FLAG_DEPTH_WALL,
             FLAG_DEVIATION_BAND,
             FLAG_FORCE_BAND,
@@ -484,8 +484,6 @@ class ClosedLoop:
             FLAG_PASSIVITY_FORCE,
             FLAG_PASSIVITY_TORQUE,
             FLAG_TORQUE_BAND,
-            OUT_FLAGS,
-            OUT_FORCE,
         )
 
         cfg = self.config
@@ -508,7 +506,8 @@ class ClosedLoop:
         states: list[Any] = [state0] * d_f
         master_tick = master.tick
         slave_tick = slave.tick
-        out = master.rendered
+        rendered_force = master.rendered.force_N
+        rendered_flags = master.rendered.flags
         rec: list[tuple[float, ...]] = []
         append = rec.append
         clock = time.perf_counter_ns
@@ -524,8 +523,8 @@ class ClosedLoop:
             state = slave_tick(t, commands[(k - d_c) % n_cmd])
             states[k % d_f] = state
             # ---------------- what the study records (not part of either station)
-            f_hx, f_hy, f_hz = out[OUT_FORCE : OUT_FORCE + 3].tolist()
-            flags = int(out[OUT_FLAGS])
+            f_hx, f_hy, f_hz = rendered_force.tolist()
+            flags = int(rendered_flags[0])
             if flags:
                 if flags & assist_mask:
                     n_assist += 1

@@ -10,8 +10,8 @@ link joins them across processes with exactly these messages.
 Master tick (section 2.5, 2.6)::
 
     STATE (or None) ──► force predictor (optional) ──► contact / breakthrough seen
-    ──► device.measured_cp (and _cv) ──► HapticRenderer (NA / HA / PEDA,
-    passivity guard) ──► device.servo_cf ──► device.measured_cp
+    ──► device.measured_cp (and _cv) ──► master motion ──► HapticRenderer.pack_input
+    ──► render (NA / HA / PEDA, passivity guard) ──► device.servo_cf ──► device.measured_cp
     ──► PHANToM joints, mapping ──► COMMAND
 
 Slave tick (section 2.5, eqs. 9-12)::
@@ -62,7 +62,7 @@ from telesurg.link import Button, Command, SafetyState, State, Status
 from telesurg.teleop._devices import MasterDevice, SeesTheSite, SlaveDevice, _dt, _mapping
 
 if TYPE_CHECKING:  # heavy imports (numba, pinocchio) are deferred to construction
-    from telesurg.haptics import HapticRenderer
+    from telesurg.haptics import HapticRenderer, OutputViews
     from telesurg.kinematics import DampedLeastSquaresIK, MasterSlaveMapping
 
 __all__ = ["MasterStation", "SlaveStation"]
@@ -146,20 +146,7 @@ class MasterStation:
     def __init__(self, device: MasterDevice, renderer: HapticRenderer, *, mapping: MasterSlaveMapping | None = None,
                  force_predictor: Any = None, feedback_latency_s: float = 0.0, contact_force_N: float = 0.0,
                  dt_s: float = 1e-3, fade_after_s: float | None = None, fade_s: float = 0.015) -> None:
-        from telesurg.haptics import HapticRenderer
-        from telesurg.haptics._assistance import (
-            IN_ANGLE,
-            IN_DEPTH,
-            IN_DEVIATION,
-            IN_FORCE,
-            IN_IN_TISSUE,
-            IN_OMEGA,
-            IN_POSITION,
-            IN_TORQUE,
-            IN_VELOCITY,
-            N_IN,
-            N_OUT,
-        )
+        from telesurg.haptics import MOTION_SIZE, HapticRenderer
         from telesurg.kinematics import PHANTOM_L1_M, PHANTOM_L2_M, master_q_from_stylus_pose_into
         from telesurg.teleop import _chain
 
@@ -167,10 +154,6 @@ class MasterStation:
             raise ConfigError(f"device must be a MasterDevice (measured_cp, servo_cf), found {type(device).__name__}")
         if not isinstance(renderer, HapticRenderer):
             raise ConfigError(f"renderer must be a HapticRenderer, found {type(renderer).__name__}")
-        layout = (IN_FORCE, IN_TORQUE, IN_DEPTH, IN_DEVIATION, IN_IN_TISSUE, IN_VELOCITY, IN_OMEGA, IN_POSITION,
-                  IN_ANGLE, N_IN)
-        if layout != (0, 3, 6, 7, 9, 10, 13, 16, 19, 22):  # pragma: no cover - a changed haptics package
-            raise RuntimeError("the renderer's input layout changed: update teleop._chain.renderer_input")
         self.device = device
         self.renderer = renderer
         self.mapping = _mapping(mapping)
@@ -188,8 +171,10 @@ class MasterStation:
         self._no_twist = np.zeros(6)
         self._sees = isinstance(device, SeesTheSite)
         self._has_done = hasattr(type(device), "done")
-        self._inp = np.zeros(N_IN)
-        self._out = np.zeros(N_OUT)
+        self._inp = renderer.input_buffer()
+        self._out = renderer.output_buffer()
+        self._rendered = renderer.output_views(self._out)
+        self._motion = np.zeros(MOTION_SIZE)
         self._force = np.zeros(3)
         self._cmd = np.zeros(14)
         self._fbuf = np.zeros(3)
@@ -198,12 +183,12 @@ class MasterStation:
         self._master_ik = master_q_from_stylus_pose_into
         self._links = (PHANTOM_L1_M, PHANTOM_L2_M)
         self._cmd_q = self._cmd[8:14]  # the master joints, which the command's roll is read from
-        self._input = _chain.renderer_input
+        self._motion_kernel = _chain.master_motion
+        self._pack = renderer.pack_input
         self._to_device = _chain.device_from_port
-        for differentiate in (False, True):
-            self._input(0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, np.eye(4), np.zeros(6), differentiate,
-                        self.dt_s, self._geo, self._inp)
-        self._to_device(self._out, self._geo, self._force)
+        for differentiate in (False, True):  # compile
+            self._motion_kernel(np.eye(4), np.zeros(6), differentiate, self.dt_s, self._geo, self._motion)
+        self._to_device(self._rendered.force_N, self._geo, self._force)
         self._master_ik(np.eye(4), 1e-3, PHANTOM_L1_M, PHANTOM_L2_M, self._cmd_q)
         self._command_kernel(np.eye(4), self._geo, self._cmd)
         self._clear()
@@ -228,9 +213,8 @@ class MasterStation:
         self.renderer.reset()
         self._out[:] = 0.0
         # The device's pose now (a device at rest: zero velocity), so that a differentiated velocity starts at 0.
-        self._input(0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, self.device.measured_cp(), self._no_twist,
-                    False, self.dt_s, self._geo, self._inp)
-        self._inp[:10] = 0.0
+        self._motion_kernel(self.device.measured_cp(), self._no_twist, False, self.dt_s, self._geo, self._motion)
+        self._pack(0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, self._motion, self._inp)
         if self.force_predictor is not None:
             self.force_predictor.reset(np.zeros(3), float(t0_s))
         return self._command()
@@ -252,10 +236,11 @@ class MasterStation:
         return None if self._ex != self._ex else (self._ex, self._ey)
 
     @property
-    def rendered(self) -> NDArray[np.float64]:
-        """The renderer's output of the last tick (``HapticRenderer.render_into`` layout: force, torque
-        on the hand in port axes, assistance parts, flags); a buffer, valid until the next tick."""
-        return self._out
+    def rendered(self) -> OutputViews:
+        """The renderer's output of the last tick (:class:`~telesurg.haptics.OutputViews`: force and
+        torque on the hand in port axes, the assistance parts, the flags); views of a buffer the next
+        tick overwrites."""
+        return self._rendered
 
     @property
     def device_force_N(self) -> NDArray[np.float64]:
@@ -315,14 +300,14 @@ class MasterStation:
         inp = self._inp
         diff = self._differentiate
         twist = self._no_twist if diff else dev.measured_cv()  # type: ignore[attr-defined]
+        motion = self._motion
+        self._motion_kernel(dev.measured_cp(), twist, diff, self.dt_s, geo, motion)
         if ex == ex:
-            self._input(fx, fy, fz, tx, ty, tz, d, x - ex, y - ey, 1.0 if d > 0.0 else 0.0, dev.measured_cp(), twist,
-                        diff, self.dt_s, geo, inp)
+            self._pack(fx, fy, fz, tx, ty, tz, d, x - ex, y - ey, 1.0 if d > 0.0 else 0.0, motion, inp)
         else:
-            self._input(fx, fy, fz, tx, ty, tz, d, 0.0, 0.0, 0.0, dev.measured_cp(), twist, diff, self.dt_s, geo, inp)
-        out = self._out
-        self.renderer.render_into(inp, out)
-        self._to_device(out, geo, self._force)
+            self._pack(fx, fy, fz, tx, ty, tz, d, 0.0, 0.0, 0.0, motion, inp)
+        self.renderer.render_into(inp, self._out)
+        self._to_device(self._rendered.force_N, geo, self._force)
         if self.fade_after_s is not None:
             self._fade(t_s)
         if self._sees:

@@ -1,4 +1,5 @@
-"""PED assistance (eqs. 13-15): zero inside the expert band, K P_n outside, the depth wall, limits."""
+"""The master's rendering and the PED assistance (eqs. 13-15): zero inside the expert band, K P_n outside,
+the depth wall, limits; the 1 kHz path and the checked one are one arithmetic."""
 
 from __future__ import annotations
 
@@ -176,3 +177,28 @@ def test_invalid_configuration_is_rejected(assistance: PEDAssistance) -> None:
         HapticRenderer("HA").render([0.0, 0.0], ZERO3, 1.0, [0.0, 0.0], True, ZERO3)
     with pytest.raises(ConfigError):
         assistance.band(math.inf)
+
+
+def test_packed_inputs_and_output_views_are_the_checked_render(assistance: PEDAssistance) -> None:
+    """The 1 kHz path (pack_input, render_into, output_views) and render() are one arithmetic."""
+    rng = np.random.default_rng(3)
+    checked, fast = _peda(assistance), _peda(assistance)
+    inp, out = fast.input_buffer(), fast.output_buffer()
+    views = fast.output_views(out)
+    motion = np.zeros(haptics.MOTION_SIZE)
+    for _ in range(50):
+        f, t, v, w, p, a = (rng.normal(0.0, s, 3) for s in (20.0, 0.1, 50.0, 0.5, 10.0, 0.2))
+        depth, dev = float(rng.uniform(-5.0, 50.0)), rng.normal(0.0, 3.0, 2)
+        ref = checked.render(f, t, depth, dev, True, v, w, p, a)
+        motion[:] = np.concatenate([v, w, p, a])
+        fast.pack_input(*f, *t, depth, *dev, 1.0, motion, inp)
+        fast.render_into(inp, out)
+        np.testing.assert_array_equal(views.force_N, ref.force_N)
+        np.testing.assert_array_equal(views.torque_Nm, ref.torque_Nm)
+        np.testing.assert_array_equal(views.assistance_force_N, ref.assistance_force_N)
+        flags = int(views.flags[0])
+        assert bool(flags & haptics.FLAG_DEPTH_WALL) == ref.depth_wall
+        assert bool(flags & haptics.FLAG_FORCE_SATURATED) == ref.force_saturated
+        passive = haptics.FLAG_PASSIVITY_FORCE | haptics.FLAG_PASSIVITY_TORQUE
+        assert bool(flags & passive) == ref.passivity_active
+    assert checked.energy_J == fast.energy_J

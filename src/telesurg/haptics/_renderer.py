@@ -1,4 +1,4 @@
-"""PED haptic assistance (section 2.6, eqs. 13-15) and the master's force rendering.
+"""The master's force rendering: reflection, the PED assistance law (section 2.6, eqs. 13-15), limits.
 
 The assistance law
 ------------------
@@ -24,7 +24,8 @@ positive into the patient),
   - the torque, component by component;
 
   and a virtual wall at the 45 mm maximum penetration depth (section 3.2):
-  one-sided, ``P_n = 45 - depth`` beyond it.
+  one-sided, ``P_n = 45 - depth`` beyond it.  (The region and the law's
+  parameters: :mod:`telesurg.haptics._expert_region`.)
 * ``K``: the paper quotes one stiffness, 0.5 N/mm, for all constraints.  It is
   dimensionally a stiffness only for the positional ones (depth, deviation):
   there it is the stiffness **felt at the master**, per millimetre of master
@@ -54,9 +55,12 @@ In HA and PEDA the sum is saturated to the device's peak force and torque
 controller (:mod:`telesurg.haptics._passivity`), separately for the
 translational and the rotational port.
 
-The 1 kHz path is :meth:`HapticRenderer.render_into`: one GMR
+The 1 kHz path is :meth:`HapticRenderer.pack_input` (the renderer's one way
+to fill its input buffer) and :meth:`HapticRenderer.render_into`: one GMR
 ``query_into`` (PEDA only), one compiled kernel for the law and the
-saturation and one for the passivity guard, no allocation.  (Compiled
+saturation and one for the passivity guard, no allocation;
+:meth:`HapticRenderer.output_views` names the parts of its output buffer.
+The checked :meth:`HapticRenderer.render` goes through the same three.  (Compiled
 kernels call only kernels of their own module: numba's on-disk cache does
 not notice edits to another module a cached kernel calls into.)
 """
@@ -66,26 +70,33 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 from enum import StrEnum
+from typing import NamedTuple
 
 import numpy as np
 from numba import njit
 from numpy.typing import ArrayLike, NDArray
 
+from telesurg._validation import positive
 from telesurg.errors import ConfigError
+from telesurg.haptics._expert_region import AssistanceParams, PEDAssistance
 from telesurg.haptics._passivity import N_STATE as _PO_STATE
 from telesurg.haptics._passivity import S_ACTIVE, S_DISSIPATED, S_ENERGY, S_WORK, passivity_ports
 from telesurg.haptics._scaling import ForceScaling
-from telesurg.kinematics import DEFAULT_MOTION_SCALE
-from telesurg.model import QUERY_SIGNALS, ExpertModel
 
 __all__ = [
-    "AssistanceBand",
-    "AssistanceParams",
+    "FLAG_DEPTH_WALL",
+    "FLAG_DEVIATION_BAND",
+    "FLAG_FORCE_BAND",
+    "FLAG_FORCE_SATURATED",
+    "FLAG_PASSIVITY_FORCE",
+    "FLAG_PASSIVITY_TORQUE",
+    "FLAG_TORQUE_BAND",
+    "FLAG_TORQUE_SATURATED",
+    "MOTION_SIZE",
     "FeedbackMode",
     "HapticOutput",
     "HapticRenderer",
-    "PEDAssistance",
-    "band_excess",
+    "OutputViews",
 ]
 
 
@@ -122,14 +133,26 @@ OUT_ASSIST_TORQUE = 9  # (3,) N m
 OUT_FLAGS = 12  # bit field, FLAG_* below
 N_OUT = 13
 
+# --- bits of the output's flags (OutputViews.flags; the closed loop's trace column "flags") ----
 FLAG_DEPTH_WALL = 1
+"""The virtual wall at the maximum depth acted (PEDA)."""
 FLAG_DEVIATION_BAND = 2
+"""The lateral deviation was outside the expert band (PEDA)."""
 FLAG_FORCE_BAND = 4
+"""A force component was outside the expert band (PEDA)."""
 FLAG_TORQUE_BAND = 8
+"""A torque component was outside the expert band (PEDA)."""
 FLAG_FORCE_SATURATED = 16
+"""The force was clipped to the device's peak force."""
 FLAG_TORQUE_SATURATED = 32
+"""The torque was clipped to the device's peak torque."""
 FLAG_PASSIVITY_FORCE = 64
+"""The passivity controller acted on the translational port."""
 FLAG_PASSIVITY_TORQUE = 128
+"""The passivity controller acted on the rotational port."""
+
+MOTION_SIZE = 12
+"""Length of the master-motion vector :meth:`HapticRenderer.pack_input` takes."""
 
 # --- layout of the parameter vector ---------------------------------------------------------------
 P_MODE = 0
@@ -150,91 +173,6 @@ N_PARAMS = 14
 
 # GMR buffer offsets (idx vector): force mean, force cov, torque mean, torque cov, deviation mean, deviation cov.
 _N_IDX = 6
-
-
-def _check_positive(name: str, value: object, *, allow_zero: bool = False) -> float:
-    if isinstance(value, bool) or not isinstance(value, int | float | np.integer | np.floating):
-        raise ConfigError(f"{name} must be a real number, found {value!r}")
-    v = float(value)
-    if not math.isfinite(v) or v < 0.0 or (v == 0.0 and not allow_zero):
-        raise ConfigError(f"{name} must be finite and {'>=' if allow_zero else '>'} 0, found {value!r}")
-    return v
-
-
-@dataclass(frozen=True)
-class AssistanceParams:
-    """Parameters of the PED assistance law (eqs. 13-15; see the module docstring).
-
-    Parameters
-    ----------
-    stiffness_N_per_mm : float, default 0.5
-        ``K``: stiffness felt at the master per mm of master motion beyond a
-        positional constraint (the paper's 0.5 N/mm).
-    n_sigma : float, default 2.0
-        Half-width of the expert region in GMR standard deviations.
-    max_depth_mm : float, default 45.0
-        Depth of the virtual wall (the paper's maximum penetration depth).
-    damping_N_s_per_m : float, default 0.5
-        ``b`` on the master's velocity (>= 0).
-    force_gain : float, default 0.5
-        Gain on the slave force excess (N per N), before scaling into the device range.
-    torque_gain : float, default 0.5
-        Gain on the slave torque excess (N m per N m), before scaling.
-    motion_scale : float, default DEFAULT_MOTION_SCALE (0.5)
-        Slave mm per master mm of the tele-operation mapping.
-
-    Raises
-    ------
-    ConfigError
-        On a non-finite or out-of-range value.
-    """
-
-    stiffness_N_per_mm: float = 0.5
-    n_sigma: float = 2.0
-    max_depth_mm: float = 45.0
-    damping_N_s_per_m: float = 0.5
-    force_gain: float = 0.5
-    torque_gain: float = 0.5
-    motion_scale: float = DEFAULT_MOTION_SCALE
-
-    def __post_init__(self) -> None:
-        _check_positive("AssistanceParams.stiffness_N_per_mm", self.stiffness_N_per_mm, allow_zero=True)
-        _check_positive("AssistanceParams.n_sigma", self.n_sigma, allow_zero=True)
-        _check_positive("AssistanceParams.max_depth_mm", self.max_depth_mm)
-        _check_positive("AssistanceParams.damping_N_s_per_m", self.damping_N_s_per_m, allow_zero=True)
-        _check_positive("AssistanceParams.force_gain", self.force_gain, allow_zero=True)
-        _check_positive("AssistanceParams.torque_gain", self.torque_gain, allow_zero=True)
-        _check_positive("AssistanceParams.motion_scale", self.motion_scale)
-
-
-def band_excess(value: ArrayLike, mean: ArrayLike, std: ArrayLike, n_sigma: float) -> NDArray[np.float64]:
-    """``P_n`` of eq. 13: signed distance from ``value`` back to the band ``mean +- n_sigma * std``.
-
-    Zero inside the band; ``mean + n sigma - value`` (negative) above it,
-    ``mean - n sigma - value`` (positive) below it.
-
-    Parameters
-    ----------
-    value, mean, std : array_like, same shape
-    n_sigma : float
-
-    Returns
-    -------
-    ndarray
-
-    Examples
-    --------
-    >>> band_excess([0.5, 3.0, -4.0], [0.0, 0.0, 0.0], [1.0, 1.0, 1.0], 2.0).tolist()
-    [0.0, -1.0, 2.0]
-    """
-    v = np.asarray(value, dtype=np.float64)
-    m = np.asarray(mean, dtype=np.float64)
-    s = np.asarray(std, dtype=np.float64)
-    if np.any(s < 0) or not (math.isfinite(n_sigma) and n_sigma >= 0):
-        raise ConfigError("std and n_sigma must be >= 0")
-    hi = m + n_sigma * s
-    lo = m - n_sigma * s
-    return np.where(v > hi, hi - v, np.where(v < lo, lo - v, 0.0))
 
 
 @njit(cache=True, nogil=True)
@@ -321,94 +259,52 @@ def render_kernel(
     out[OUT_FLAGS] = float(flags)
 
 
+@njit(cache=True, nogil=True)
+def _pack_input(fx: float, fy: float, fz: float, tx: float, ty: float, tz: float, depth_mm: float,
+                deviation_x_mm: float, deviation_y_mm: float, in_tissue: float, motion: np.ndarray,
+                inp: np.ndarray) -> None:  # pragma: no cover - compiled
+    """The renderer's input vector ``inp`` (``IN_*`` layout) of the slave's state and the master's motion."""
+    inp[IN_FORCE] = fx
+    inp[IN_FORCE + 1] = fy
+    inp[IN_FORCE + 2] = fz
+    inp[IN_TORQUE] = tx
+    inp[IN_TORQUE + 1] = ty
+    inp[IN_TORQUE + 2] = tz
+    inp[IN_DEPTH] = depth_mm
+    inp[IN_DEVIATION] = deviation_x_mm
+    inp[IN_DEVIATION + 1] = deviation_y_mm
+    inp[IN_IN_TISSUE] = in_tissue
+    for i in range(3):
+        inp[IN_VELOCITY + i] = motion[i]
+        inp[IN_OMEGA + i] = motion[3 + i]
+        inp[IN_POSITION + i] = motion[6 + i]
+        inp[IN_ANGLE + i] = motion[9 + i]
+
+
 # The two passivity ports of the renderer: (force offset in out, velocity and position offsets
 # in the input vector) and the scales of velocity and position to SI.
 _PO_LAYOUT = np.array([[OUT_FORCE, IN_VELOCITY, IN_POSITION], [OUT_TORQUE, IN_OMEGA, IN_ANGLE]], dtype=np.int64)
 _PO_SCALES = np.array([[1e-3, 1e-3], [1.0, 1.0]])
 
 
-@dataclass(frozen=True)
-class AssistanceBand:
-    """The expert region at one depth: ``lower``/``upper`` = GMR mean -+ n sigma.
+class OutputViews(NamedTuple):
+    """Views naming the parts of a renderer output buffer (:meth:`HapticRenderer.output_views`).
 
-    Attributes are ``(lower, upper)`` pairs: ``force_N`` ((3,), (3,)),
-    ``torque_Nm`` ((3,), (3,)), ``deviation_mm`` ((2,), (2,)); ``depth_mm``
-    is the depth queried (clipped to the model's range).
-    """
-
-    depth_mm: float
-    force_N: tuple[NDArray[np.float64], NDArray[np.float64]]
-    torque_Nm: tuple[NDArray[np.float64], NDArray[np.float64]]
-    deviation_mm: tuple[NDArray[np.float64], NDArray[np.float64]]
-
-
-class PEDAssistance:
-    """The expert model's region, queried at 1 kHz for the assistance law.
-
-    Parameters
+    Attributes
     ----------
-    model : ExpertModel
-        Fitted expert model (force, torque and deviation given depth).
-    params : AssistanceParams, optional
-        Defaults to ``AssistanceParams()``.
-
-    Notes
-    -----
-    Depths are clipped to the model's training range ``depth_range_mm_``
-    before the query: beyond it the band of the deepest expert sample holds
-    (GMR would extrapolate one component's regression line).
+    force_N, torque_Nm : ndarray, shape (3,)
+        Force and torque on the operator's hand (port axes; after saturation and passivity control).
+    assistance_force_N, assistance_torque_Nm : ndarray, shape (3,)
+        The assistance part ``K P_n + b V`` before saturation (zero outside PEDA).
+    flags : ndarray, shape (1,)
+        The ``FLAG_*`` bits, as a float.
     """
 
-    def __init__(self, model: ExpertModel, params: AssistanceParams | None = None) -> None:
-        if not isinstance(model, ExpertModel):
-            raise ConfigError(f"model must be a fitted ExpertModel, found {type(model).__name__}")
-        params = AssistanceParams() if params is None else params
-        if not isinstance(params, AssistanceParams):
-            raise ConfigError(f"params must be an AssistanceParams, found {type(params).__name__}")
-        self.model = model
-        self.params = params
-        model.warm_up()  # also raises NotFittedError on an unfitted model
-        self._buf = np.zeros(model.query_size)
-        idx = []
-        for signal in QUERY_SIGNALS:
-            mean, cov = model.unpack(self._buf, signal)
-            idx.append((mean.ctypes.data - self._buf.ctypes.data) // self._buf.itemsize)
-            idx.append((cov.ctypes.data - self._buf.ctypes.data) // self._buf.itemsize)
-        if tuple(QUERY_SIGNALS) != ("force", "torque", "deviation"):  # pragma: no cover - contract of telesurg.model
-            raise ConfigError(f"unexpected query signals {QUERY_SIGNALS}")
-        self._idx = np.asarray(idx, dtype=np.int64)
-        lo, hi = model.depth_range_mm_
-        self.depth_lo_mm = float(lo)
-        self.depth_hi_mm = float(hi)
-
-    def query_unchecked(self, depth_mm: float) -> NDArray[np.float64]:
-        """One GMR query at ``depth_mm`` (clipped) into the internal buffer, which is returned."""
-        d = depth_mm if depth_mm > self.depth_lo_mm else self.depth_lo_mm
-        if d > self.depth_hi_mm:
-            d = self.depth_hi_mm
-        self.model.query_into(d, self._buf)
-        return self._buf
-
-    def band(self, depth_mm: float) -> AssistanceBand:
-        """The expert region (mean -+ n sigma) at ``depth_mm``.
-
-        Raises
-        ------
-        ConfigError
-            If the depth is not a finite number.
-        """
-        d = float(depth_mm)
-        if not math.isfinite(d):
-            raise ConfigError(f"depth_mm must be finite, found {depth_mm!r}")
-        buf = self.query_unchecked(d).copy()
-        n = self.params.n_sigma
-        out = {}
-        for signal in QUERY_SIGNALS:
-            mean, cov = self.model.unpack(buf, signal)
-            half = n * np.sqrt(np.maximum(np.diag(cov), 0.0))
-            out[signal] = (mean - half, mean + half)
-        return AssistanceBand(min(max(d, self.depth_lo_mm), self.depth_hi_mm), out["force"], out["torque"],
-                              out["deviation"])
+    force_N: NDArray[np.float64]
+    torque_Nm: NDArray[np.float64]
+    assistance_force_N: NDArray[np.float64]
+    assistance_torque_Nm: NDArray[np.float64]
+    flags: NDArray[np.float64]
 
 
 @dataclass(frozen=True)
@@ -497,7 +393,7 @@ class HapticRenderer:
         if self.mode is FeedbackMode.PEDA and not isinstance(assistance, PEDAssistance):
             raise ConfigError("PEDA mode needs a PEDAssistance (the expert model's region)")
         self.assistance = assistance if self.mode is FeedbackMode.PEDA else None
-        self.dt_s = _check_positive("dt_s", dt_s)
+        self.dt_s = positive("HapticRenderer", "dt_s", dt_s)
         self.passivity = bool(passivity)
         params = AssistanceParams() if self.assistance is None else self.assistance.params
         p = np.zeros(N_PARAMS)
@@ -517,15 +413,47 @@ class HapticRenderer:
         p[P_PASSIVITY] = 1.0 if self.passivity else 0.0
         self._p = p
         self._po = np.zeros(2 * _PO_STATE)
-        self._idx = self.assistance._idx if self.assistance is not None else np.zeros(_N_IDX, dtype=np.int64)
+        a = self.assistance
+        self._idx = a.query_offsets if a is not None else np.zeros(_N_IDX, dtype=np.int64)
         self._empty = np.zeros(1)
-        self._in = np.zeros(N_IN)
-        self._out = np.zeros(N_OUT)
+        self._in = self.input_buffer()
+        self._out = self.output_buffer()
+        self._motion = np.zeros(MOTION_SIZE)
+        self._views = self.output_views(self._out)
         self._rendering = self.mode is not FeedbackMode.NA
         # Compile before the loop.
-        render_kernel(self._in, self._empty if self.assistance is None else self.assistance._buf, self._idx, p,
-                      self._out)
+        self.pack_input(0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, self._motion, self._in)
+        render_kernel(self._in, self._empty if a is None else a.query_buffer, self._idx, p, self._out)
         passivity_ports(self._out, self._in, _PO_LAYOUT, _PO_SCALES, np.zeros(2 * _PO_STATE), self.dt_s, False)
+
+    pack_input = staticmethod(_pack_input)
+    """Fill an input buffer (:meth:`input_buffer`) for :meth:`render_into` (compiled; the 1 kHz path).
+
+    ``pack_input(fx, fy, fz, tx, ty, tz, depth_mm, deviation_x_mm, deviation_y_mm, in_tissue, motion, inp)``:
+    the slave's wrench (the tool's load on the tissue, port axes, N and N m), its
+    tip depth below the skin at rest (mm), the tip's lateral offset from the skin
+    entry point (mm) and 1.0 once the tool is in the tissue (else 0.0); ``motion``
+    (``MOTION_SIZE`` = 12,) the master's motion in port axes -- velocity (mm/s),
+    angular velocity (rad/s), position from the master reference (mm) and the
+    rotation from the home orientation as a rotation vector (rad), three each.
+    """
+
+    @staticmethod
+    def input_buffer() -> NDArray[np.float64]:
+        """A new input buffer for :meth:`pack_input` and :meth:`render_into` (zeros)."""
+        return np.zeros(N_IN)
+
+    @staticmethod
+    def output_buffer() -> NDArray[np.float64]:
+        """A new output buffer for :meth:`render_into` (zeros)."""
+        return np.zeros(N_OUT)
+
+    @staticmethod
+    def output_views(out: NDArray[np.float64]) -> OutputViews:
+        """Views of the parts of the output buffer ``out`` (valid as long as ``out``)."""
+        return OutputViews(out[OUT_FORCE : OUT_FORCE + 3], out[OUT_TORQUE : OUT_TORQUE + 3],
+                           out[OUT_ASSIST_FORCE : OUT_ASSIST_FORCE + 3], out[OUT_ASSIST_TORQUE : OUT_ASSIST_TORQUE + 3],
+                           out[OUT_FLAGS : OUT_FLAGS + 1])
 
     def reset(self) -> None:
         """Zero the passivity observers (start of a trial)."""
@@ -552,9 +480,9 @@ class HapticRenderer:
         return float(self._po[S_DISSIPATED] + self._po[_PO_STATE + S_DISSIPATED])
 
     def render_into(self, state: NDArray[np.float64], out: NDArray[np.float64]) -> None:
-        """Unchecked 1 kHz path: ``state`` (``N_IN``,) in, ``out`` (``N_OUT``,) written.
+        """Unchecked 1 kHz path: ``state`` (:meth:`pack_input`) in, ``out`` (:meth:`output_views`) written.
 
-        Layouts: ``IN_*`` and ``OUT_*`` module constants.  One GMR query (PEDA).
+        One GMR query (PEDA).
         """
         if self.assistance is not None:
             g = self.assistance.query_unchecked(state[IN_DEPTH])
@@ -606,27 +534,27 @@ class HapticRenderer:
         -------
         HapticOutput
         """
-        s = self._in
-        s[IN_FORCE : IN_FORCE + 3] = _vec(force_N, 3, "force_N")
-        s[IN_TORQUE : IN_TORQUE + 3] = _vec(torque_Nm, 3, "torque_Nm")
+        f = _vec(force_N, 3, "force_N")
+        t = _vec(torque_Nm, 3, "torque_Nm")
         d = float(depth_mm)
         if not math.isfinite(d):
             raise ConfigError(f"depth_mm must be finite, found {depth_mm!r}")
-        s[IN_DEPTH] = d
-        s[IN_DEVIATION : IN_DEVIATION + 2] = _vec(deviation_mm, 2, "deviation_mm")
-        s[IN_IN_TISSUE] = 1.0 if in_tissue else 0.0
-        s[IN_VELOCITY : IN_VELOCITY + 3] = _vec(master_velocity_mm_per_s, 3, "master_velocity_mm_per_s")
-        s[IN_OMEGA : IN_OMEGA + 3] = _vec(master_angular_velocity_rad_per_s, 3, "master_angular_velocity_rad_per_s")
-        s[IN_POSITION : IN_POSITION + 3] = _vec(master_position_mm, 3, "master_position_mm")
-        s[IN_ANGLE : IN_ANGLE + 3] = _vec(master_angle_rad, 3, "master_angle_rad")
-        o = self._out
-        self.render_into(s, o)
-        flags = int(o[OUT_FLAGS])
+        dev = _vec(deviation_mm, 2, "deviation_mm")
+        m = self._motion
+        m[0:3] = _vec(master_velocity_mm_per_s, 3, "master_velocity_mm_per_s")
+        m[3:6] = _vec(master_angular_velocity_rad_per_s, 3, "master_angular_velocity_rad_per_s")
+        m[6:9] = _vec(master_position_mm, 3, "master_position_mm")
+        m[9:12] = _vec(master_angle_rad, 3, "master_angle_rad")
+        s = self._in
+        self.pack_input(*f.tolist(), *t.tolist(), d, *dev.tolist(), 1.0 if in_tissue else 0.0, m, s)
+        self.render_into(s, self._out)
+        v = self._views
+        flags = int(v.flags[0])
         return HapticOutput(
-            force_N=o[OUT_FORCE : OUT_FORCE + 3].copy(),
-            torque_Nm=o[OUT_TORQUE : OUT_TORQUE + 3].copy(),
-            assistance_force_N=o[OUT_ASSIST_FORCE : OUT_ASSIST_FORCE + 3].copy(),
-            assistance_torque_Nm=o[OUT_ASSIST_TORQUE : OUT_ASSIST_TORQUE + 3].copy(),
+            force_N=v.force_N.copy(),
+            torque_Nm=v.torque_Nm.copy(),
+            assistance_force_N=v.assistance_force_N.copy(),
+            assistance_torque_Nm=v.assistance_torque_Nm.copy(),
             depth_wall=bool(flags & FLAG_DEPTH_WALL),
             deviation_band=bool(flags & FLAG_DEVIATION_BAND),
             force_band=bool(flags & FLAG_FORCE_BAND),
