@@ -120,9 +120,8 @@ class GMR:
         self.given: tuple[str, ...] = tuple(given)
         self.predicted: tuple[str, ...] = tuple(predict)
         self.matrices = RegressionMatrices(mixture, mixture.index(given), mixture.index(predict))
-        K, d_out = mixture.n_components, len(predict)
-        self._log_gamma = np.empty(K)
-        self._mu_hat = np.empty((K, d_out))
+        self._P, self._I, self._out_size = _pack([self])
+        self._out = np.empty(self._out_size)
 
     @property
     def n_inputs(self) -> int:
@@ -139,9 +138,10 @@ class GMR:
         (d_out,) and ``cov_out`` (d_out, d_out) are overwritten.  Not
         thread-safe (shares work buffers).
         """
-        m = self.matrices
-        _kernels.gmr_one(x, m.log_norm, m.mu_in, m.prec_chol, m.A, m.b, m.cov_cond,
-                         mean_out, cov_out, self._log_gamma, self._mu_hat)
+        _kernels.gmr_at(x, self._P, self._I, 0, self._out)
+        d = self.n_outputs
+        mean_out[:] = self._out[:d]
+        cov_out[:] = self._out[d:].reshape(d, d)
 
     def predict(self, x: ArrayLike) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
         """Conditional mean (eq. 7) and covariance at one input.
@@ -173,12 +173,10 @@ class GMR:
         covs : ndarray, shape (n, d_out, d_out)
         """
         Xv = self._check_inputs(X)
-        n = Xv.shape[0]
-        means = np.empty((n, self.n_outputs))
-        covs = np.empty((n, self.n_outputs, self.n_outputs))
-        m = self.matrices
-        _kernels.gmr_batch(Xv, m.log_norm, m.mu_in, m.prec_chol, m.A, m.b, m.cov_cond, means, covs)
-        return means, covs
+        n, d = Xv.shape[0], self.n_outputs
+        out = np.empty((n, self._out_size))
+        _kernels.gmr_rows(Xv, self._P, self._I, out)
+        return np.ascontiguousarray(out[:, :d]), out[:, d:].reshape(n, d, d).copy()
 
     def conditional_mixture(self, x: ArrayLike) -> GaussianMixture:
         """The full conditional mixture ``p(predict | given = x)`` (eqs. 4-6)."""
@@ -210,7 +208,7 @@ class PackedGMR:
 
     This is the 1 kHz path of :meth:`telesurg.model.ExpertModel.query` and of
     PED's compiled ticks: every group's regression matrices live in one
-    buffer (see :func:`telesurg.model._kernels.gmr_group`), so a query costs
+    buffer (see :func:`telesurg.model._kernels.gmr_at`), so a query costs
     one dispatch, or none inside another kernel.
 
     Parameters
@@ -225,7 +223,7 @@ class PackedGMR:
     ----------
     buffers : tuple of ndarray
         ``(P, layout)``, the float64 buffer and int64 layout of
-        :func:`~telesurg.model._kernels.gmr_group`.
+        :func:`~telesurg.model._kernels.gmr_at`.
     out_slices : list of (slice, slice, int)
         Per group, where its mean and covariance land in the output and ``d_out``.
     out_size : int
@@ -240,28 +238,15 @@ class PackedGMR:
         if shared_inputs and any(r.given != given for r in regs):
             raise ConfigError("all packed regressors must condition on the same dimensions")
         self.given = given
-        chunks: list[NDArray[np.float64]] = []
-        layout = [len(regs)]
-        p_off = 0
-        o_off = 0
+        self._P, self._I, self.out_size = _pack(regs)
         self.out_slices: list[tuple[slice, slice, int]] = []
+        o_off = 0
         for r in regs:
-            m = r.matrices
-            K, d_out = m.b.shape
-            layout += [K, r.n_inputs, d_out]
-            for arr in (m.log_norm, m.mu_in, m.prec_chol, m.A, m.b, m.cov_cond, np.zeros(K), np.zeros(K * d_out)):
-                layout.append(p_off)
-                flat = np.ascontiguousarray(arr, dtype=np.float64).ravel()
-                chunks.append(flat)
-                p_off += flat.size
-            layout += [o_off, o_off + d_out]
-            cov_slice = slice(o_off + d_out, o_off + d_out + d_out * d_out)
-            self.out_slices.append((slice(o_off, o_off + d_out), cov_slice, d_out))
-            o_off += d_out + d_out * d_out
-        self._P = np.concatenate(chunks)
-        self._I = np.asarray(layout, dtype=np.int64)
+            d_out = r.n_outputs
+            self.out_slices.append((slice(o_off, o_off + d_out), slice(o_off + d_out, o_off + d_out * (d_out + 1)),
+                                    d_out))
+            o_off += d_out * (d_out + 1)
         self._x = np.empty(len(given))
-        self.out_size = o_off
 
     @property
     def buffers(self) -> tuple[NDArray[np.float64], NDArray[np.int64]]:
@@ -280,3 +265,23 @@ class PackedGMR:
         """Views of regressor ``i``'s mean (d_out,) and covariance (d_out, d_out) in ``out``."""
         ms, cs, d = self.out_slices[i]
         return out[ms], out[cs].reshape(d, d)
+
+
+def _pack(regs: Sequence[GMR]) -> tuple[NDArray[np.float64], NDArray[np.int64], int]:
+    """The flat buffer, layout and output size of :func:`telesurg.model._kernels.gmr_at` for ``regs``."""
+    chunks: list[NDArray[np.float64]] = []
+    layout = [len(regs)]
+    p_off = 0
+    o_off = 0
+    for r in regs:
+        m = r.matrices
+        K, d_out = m.b.shape
+        layout += [K, r.n_inputs, d_out]
+        for arr in (m.log_norm, m.mu_in, m.prec_chol, m.A, m.b, m.cov_cond, np.zeros(K), np.zeros(K * d_out)):
+            layout.append(p_off)
+            flat = np.ascontiguousarray(arr, dtype=np.float64).ravel()
+            chunks.append(flat)
+            p_off += flat.size
+        layout += [o_off, o_off + d_out]
+        o_off += d_out + d_out * d_out
+    return np.concatenate(chunks), np.asarray(layout, dtype=np.int64), o_off

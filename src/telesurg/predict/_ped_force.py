@@ -160,6 +160,8 @@ class PEDForcePredictor(Predictor):
         s[pk.F_COV : pk.F_COV + 9] = (np.eye(3) * noise**2).ravel()
         self._params = p
         self._state = s
+        self._rendered = s[pk.F_OUT : pk.F_OUT + 3]  # a view: what the tick writes
+        self._gmr, self._layout = self._pack.buffers
         self._step_kernel = pk.ped_force_step
         self.accepted = True
         self._ready = True
@@ -194,9 +196,8 @@ class PEDForcePredictor(Predictor):
         return int(self._checked()[F_NREJ])
 
     def step(self, t_s: float, y: np.ndarray | None, aux: np.ndarray | None = None) -> np.ndarray:
-        from ._ped_kernel import F_OUT
-
-        s = self._checked()
+        if not self._ready:
+            raise not_ready(type(self).__name__)
         depth = math.nan if aux is None else float(aux[0])
         if y is None:
             values, arrived = _NONE3, False
@@ -205,9 +206,9 @@ class PEDForcePredictor(Predictor):
             if values.shape != (3,):
                 raise wrong_length(type(self).__name__, values.size, 3)
             arrived = True
-        gmr, layout = self._pack.buffers
-        self.accepted = self._step_kernel(s, self._params, gmr, layout, float(t_s), depth, arrived, values) == 3
-        return s[F_OUT : F_OUT + 3].copy()
+        self.accepted = self._step_kernel(self._state, self._params, self._gmr, self._layout, float(t_s), depth,
+                                          arrived, values) == 3
+        return self._rendered.copy()
 
     def _run_compiled(self, received: np.ndarray, arrived: np.ndarray, t: np.ndarray,
                       aux: np.ndarray | None) -> np.ndarray:

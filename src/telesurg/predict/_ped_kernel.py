@@ -8,7 +8,7 @@ float64 record (layouts ``F_*`` and ``Q_*``), its parameters another
 :class:`~telesurg.model.PackedGMR` buffer; ``step`` calls the tick once and
 ``*_run`` calls it for every tick of a stream (what
 :func:`~telesurg.predict.run_batch` and the experiments run).  The GMR is
-:func:`telesurg.model._kernels.gmr_group` (eqs. 4-8) and the position
+:func:`telesurg.model._kernels.gmr_at` (eqs. 4-8) and the position
 predictor's filter :func:`telesurg.predict._kalman_kernel.kalman_step`, the
 very functions the rest of telesurg calls.
 
@@ -23,7 +23,7 @@ import math
 import numpy as np
 from numba import njit
 
-from telesurg.model._kernels import gmr_group
+from telesurg.model._kernels import gmr_at
 from telesurg.predict._kalman_kernel import H_M, L_ACC, L_PPR, L_XPR, kalman_step
 
 __all__ = ["is_consistent", "ped_force_run", "ped_force_step", "ped_position_run", "ped_position_step"]
@@ -195,7 +195,7 @@ def ped_force_tick(s, p, gmr, layout, t, depth, arrived, y):  # pragma: no cover
     s[F_X] = s[F_F + 2]
     s[F_X + 1] = z - s[F_Z_ANCHOR]
     s[F_X + 2] = s[F_Z_ANCHOR]
-    gmr_group(s[F_X : F_X + 3], gmr, layout, 0, s[F_GMR : F_GMR + 12])
+    gmr_at(s[F_X : F_X + 3], gmr, layout, 0, s[F_GMR : F_GMR + 12])
     n_acc = 0
     for j in range(3):
         pred = s[F_F + j] + s[F_GMR + j]
@@ -394,7 +394,7 @@ def ped_position_tick(s, p, hdr, lanes, gmr, layout, t, y, has_aux, contact, fz)
             # running check that this operator's axial velocity is the experts'
             s[Q_X] = s[Q_FZ]
             s[Q_X + 1] = out[2] - s[Q_CONTACT]
-            gmr_group(s[Q_X : Q_X + 2], gmr, layout, 1, s[Q_GMR : Q_GMR + 4])
+            gmr_at(s[Q_X : Q_X + 2], gmr, layout, 1, s[Q_GMR : Q_GMR + 4])
             a = p[V_CONS_ALPHA]
             s[Q_RES] += a * ((v_m - s[Q_GMR + 2]) - s[Q_RES])
             s[Q_VAR] += a * (s[Q_GMR + 3] - s[Q_VAR])
@@ -411,13 +411,13 @@ def ped_position_tick(s, p, hdr, lanes, gmr, layout, t, y, has_aux, contact, fz)
     else:
         if s[Q_HAS_FZ] == 0.0:
             s[Q_X] = s[Q_ZPRED] - s[Q_CONTACT]
-            gmr_group(s[Q_X : Q_X + 1], gmr, layout, 0, s[Q_GMR : Q_GMR + 4])
+            gmr_at(s[Q_X : Q_X + 1], gmr, layout, 0, s[Q_GMR : Q_GMR + 4])
             v_e = s[Q_GMR]
             var_e = s[Q_GMR + 1]
         else:
             s[Q_X] = s[Q_FZ]
             s[Q_X + 1] = s[Q_ZPRED] - s[Q_CONTACT]
-            gmr_group(s[Q_X : Q_X + 2], gmr, layout, 1, s[Q_GMR : Q_GMR + 4])
+            gmr_at(s[Q_X : Q_X + 2], gmr, layout, 1, s[Q_GMR : Q_GMR + 4])
             v_e = s[Q_GMR + 2]
             var_e = s[Q_GMR + 3]
         prec_e = weight / max(var_e, 1e-12)

@@ -144,6 +144,8 @@ class PEDPositionPredictor(Predictor):
         s[pk.Q_ACC : pk.Q_ACC + 3] = 1.0
         self._params = p
         self._state = s
+        self._rendered = s[pk.Q_OUT : pk.Q_OUT + 3]  # a view: what the tick writes
+        self._gmr, self._layout = self._pack.buffers
         self._step_kernel = pk.ped_position_step
         self.accepted = True
         self._ready = True
@@ -178,9 +180,8 @@ class PEDPositionPredictor(Predictor):
         return bool(is_consistent(self._checked(), self._params))
 
     def step(self, t_s: float, y: np.ndarray | None, aux: np.ndarray | None = None) -> np.ndarray:
-        from ._ped_kernel import Q_OUT
-
-        s = self._checked()
+        if not self._ready:
+            raise not_ready(type(self).__name__)
         if y is None:
             values = _NONE3
         else:
@@ -192,11 +193,10 @@ class PEDPositionPredictor(Predictor):
             contact = float(aux[0])
             if len(aux) > 1:
                 fz = float(aux[1])
-        gmr, layout = self._pack.buffers
-        n = self._step_kernel(s, self._params, self._hdr, self._lanes, gmr, layout, float(t_s), values, aux is not None,
-                              contact, fz)
+        n = self._step_kernel(self._state, self._params, self._hdr, self._lanes, self._gmr, self._layout, float(t_s),
+                              values, aux is not None, contact, fz)
         self.accepted = n == 3
-        return s[Q_OUT : Q_OUT + 3].copy()
+        return self._rendered.copy()
 
     def _run_compiled(self, received: np.ndarray, arrived: np.ndarray, t: np.ndarray,
                       aux: np.ndarray | None) -> np.ndarray:
