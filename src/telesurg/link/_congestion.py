@@ -114,11 +114,11 @@ As for every delay-based controller (LEDBAT and GCC alike):
 from __future__ import annotations
 
 import inspect
-import math
 from collections import deque
 from collections.abc import Callable
 from typing import Protocol, runtime_checkable
 
+from telesurg._validation import fraction, positive, real
 from telesurg.errors import ConfigError
 
 __all__ = [
@@ -164,39 +164,16 @@ _TIMEOUT_BACKOFF = 0.5
 
 
 # ------------------------------------------------------------------ validation
-def _real(owner: str, name: str, value: object) -> float:
-    if isinstance(value, bool) or not isinstance(value, int | float):
-        raise ConfigError(f"{owner}: {name} must be a real number, got {value!r} ({type(value).__name__})")
-    x = float(value)
-    if not math.isfinite(x):
-        raise ConfigError(f"{owner}: {name} must be finite, got {x!r}")
-    return x
-
-
-def _positive(owner: str, name: str, value: object) -> float:
-    x = _real(owner, name, value)
-    if x <= 0.0:
-        raise ConfigError(f"{owner}: {name} must be > 0, got {x!r}")
-    return x
-
-
-def _fraction(owner: str, name: str, value: object) -> float:
-    """A number in the open interval (0, 1)."""
-    x = _real(owner, name, value)
-    if not 0.0 < x < 1.0:
-        raise ConfigError(f"{owner}: {name} must be in (0, 1), got {x!r}")
-    return x
-
-
 def _count(owner: str, name: str, value: object) -> int:
+    # Not telesurg._validation.integer: the message names both requirements at once ("an integer >= 1").
     if isinstance(value, bool) or not isinstance(value, int) or value < 1:
         raise ConfigError(f"{owner}: {name} must be an integer >= 1, got {value!r}")
     return value
 
 
 def _rate_range(owner: str, min_rate_hz: object, max_rate_hz: object) -> tuple[float, float]:
-    lo = _positive(owner, "min_rate_hz", min_rate_hz)
-    hi = _positive(owner, "max_rate_hz", max_rate_hz)
+    lo = positive(owner, "min_rate_hz", min_rate_hz)
+    hi = positive(owner, "max_rate_hz", max_rate_hz)
     if lo > hi:
         raise ConfigError(f"{owner}: min_rate_hz must be <= max_rate_hz, got {lo!r} > {hi!r}")
     return lo, hi
@@ -205,7 +182,7 @@ def _rate_range(owner: str, min_rate_hz: object, max_rate_hz: object) -> tuple[f
 def _initial(owner: str, value: object, lo: float, hi: float) -> float:
     if value is None:
         return lo
-    x = _real(owner, "initial_rate_hz", value)
+    x = real(owner, "initial_rate_hz", value)
     if not lo <= x <= hi:
         raise ConfigError(f"{owner}: initial_rate_hz must be in [min_rate_hz, max_rate_hz] = "
                           f"[{lo!r}, {hi!r}], got {x!r}")
@@ -314,7 +291,7 @@ class QueueDelayEstimator:
         current_filter: int = CURRENT_FILTER,
     ) -> None:
         owner = "QueueDelayEstimator"
-        interval_ns = _ns(_positive(owner, "base_interval_s", base_interval_s))
+        interval_ns = _ns(positive(owner, "base_interval_s", base_interval_s))
         if interval_ns < 1:
             raise ConfigError(f"{owner}: base_interval_s must be at least 1 ns, got {base_interval_s!r}")
         self._base = _WindowedMin(interval_ns, _count(owner, "base_intervals", base_intervals))
@@ -532,12 +509,19 @@ def _loss_fraction(got: int, expected: int) -> float:
 
 # --------------------------------------------------------------- controllers
 class _MeteredRate:
-    """Shared state of the controllers: the pacer, the meter, the timeout and the metrics."""
+    """Shared state of the controllers: the pacer, the meter, the timeout and the metrics.
 
-    def __init__(self, rate_hz: float, min_rate_hz: float, max_rate_hz: float, interval_s: float,
-                 feedback_timeout_s: float) -> None:
-        self._min_hz = min_rate_hz
-        self._max_hz = max_rate_hz
+    ``owner`` names the controller in the errors of the shared parameters it checks.
+    """
+
+    def __init__(self, owner: str, min_rate_hz: object, max_rate_hz: object, initial_rate_hz: object,
+                 interval_s: object, feedback_timeout_s: object) -> None:
+        lo, hi = _rate_range(owner, min_rate_hz, max_rate_hz)
+        rate_hz = _initial(owner, initial_rate_hz, lo, hi)
+        interval_s = positive(owner, "interval_s", interval_s)
+        feedback_timeout_s = positive(owner, "feedback_timeout_s", feedback_timeout_s)
+        self._min_hz = lo
+        self._max_hz = hi
         self._rate = rate_hz
         self._pacer = _Pacer(rate_hz)
         self._meter = _FeedbackMeter(_ns(interval_s))
@@ -724,14 +708,11 @@ class DelayBasedRate(_MeteredRate):
         initial_rate_hz: float | None = None,
     ) -> None:
         owner = "DelayBasedRate"
-        lo, hi = _rate_range(owner, min_rate_hz, max_rate_hz)
-        self._target_ns = _ns(_positive(owner, "target_qdelay_s", target_qdelay_s))
-        self._gain = _positive(owner, "gain_hz_per_s", gain_hz_per_s)
-        self._beta = _fraction(owner, "beta", beta)
-        self._loss_threshold = _fraction(owner, "loss_threshold", loss_threshold)
-        super().__init__(_initial(owner, initial_rate_hz, lo, hi), lo, hi,
-                         _positive(owner, "interval_s", interval_s),
-                         _positive(owner, "feedback_timeout_s", feedback_timeout_s))
+        super().__init__(owner, min_rate_hz, max_rate_hz, initial_rate_hz, interval_s, feedback_timeout_s)
+        self._target_ns = _ns(positive(owner, "target_qdelay_s", target_qdelay_s))
+        self._gain = positive(owner, "gain_hz_per_s", gain_hz_per_s)
+        self._beta = fraction(owner, "beta", beta)
+        self._loss_threshold = fraction(owner, "loss_threshold", loss_threshold)
 
     def _update(self, now_ns: int) -> None:
         meter = self._meter
@@ -795,12 +776,9 @@ class AimdRate(_MeteredRate):
         initial_rate_hz: float | None = None,
     ) -> None:
         owner = "AimdRate"
-        lo, hi = _rate_range(owner, min_rate_hz, max_rate_hz)
-        self._increase = _positive(owner, "increase_hz_per_s", increase_hz_per_s)
-        self._beta = _fraction(owner, "beta", beta)
-        super().__init__(_initial(owner, initial_rate_hz, lo, hi), lo, hi,
-                         _positive(owner, "interval_s", interval_s),
-                         _positive(owner, "feedback_timeout_s", feedback_timeout_s))
+        super().__init__(owner, min_rate_hz, max_rate_hz, initial_rate_hz, interval_s, feedback_timeout_s)
+        self._increase = positive(owner, "increase_hz_per_s", increase_hz_per_s)
+        self._beta = fraction(owner, "beta", beta)
 
     def _update(self, now_ns: int) -> None:
         meter = self._meter
@@ -827,8 +805,8 @@ class FixedRate(_MeteredRate):
     """
 
     def __init__(self, *, max_rate_hz: float = 1000.0) -> None:
-        rate = _positive("FixedRate", "max_rate_hz", max_rate_hz)
-        super().__init__(rate, rate, rate, 0.02, 0.2)
+        rate = positive("FixedRate", "max_rate_hz", max_rate_hz)
+        super().__init__("FixedRate", rate, rate, rate, 0.02, 0.2)
 
     def due(self, now_ns: int) -> bool:
         """Whether this tick may send (the pacer alone: no timeout)."""

@@ -64,6 +64,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 from numpy.typing import NDArray
 
+from telesurg._validation import check_rng, integer, positive
 from telesurg.errors import ConfigError
 from telesurg.sim import LayeredTissue, PunctureEvent, TissueParams, sample_tissue
 from telesurg.teleop._devices import start_operator
@@ -135,14 +136,9 @@ class ClosedLoopConfig:
         if self.assistance is None:
             object.__setattr__(self, "assistance", AssistanceParams())
         for name in ("dt_s", "max_duration_s", "motion_scale"):
-            v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, int | float) or not (math.isfinite(v) and v > 0.0):
-                raise ConfigError(f"ClosedLoopConfig.{name} must be a finite number > 0, found {v!r}")
+            positive("ClosedLoopConfig", name, getattr(self, name))
         for name in ("command_delay_steps", "feedback_delay_steps", "trace_every"):
-            v = getattr(self, name)
-            lo = 1 if name == "trace_every" else 0
-            if isinstance(v, bool) or not isinstance(v, int | np.integer) or v < lo:
-                raise ConfigError(f"ClosedLoopConfig.{name} must be an integer >= {lo}, found {v!r}")
+            integer("ClosedLoopConfig", name, getattr(self, name), 1 if name == "trace_every" else 0)
         if not isinstance(self.scaling, ForceScaling):
             raise ConfigError(f"ClosedLoopConfig.scaling must be a ForceScaling, found {type(self.scaling).__name__}")
         if not isinstance(self.assistance, AssistanceParams):
@@ -454,8 +450,7 @@ class ClosedLoop:
             raise ConfigError(f"mode must be one of {[m.value for m in FeedbackMode]}, found {mode!r}") from None
         if not isinstance(participant, TeleoperatorParams):
             raise ConfigError(f"participant must be a TeleoperatorParams, found {type(participant).__name__}")
-        if not isinstance(rng, np.random.Generator):
-            raise ConfigError(f"rng must be a numpy.random.Generator, found {type(rng).__name__}")
+        check_rng("ClosedLoop.run_trial", rng)
         if tissue is None:
             tissue = sample_tissue(rng)
         elif not isinstance(tissue, TissueParams):

@@ -36,6 +36,7 @@ from typing import TYPE_CHECKING, Any, Protocol, runtime_checkable
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from telesurg._validation import check_rng, positive
 from telesurg.errors import ConfigError
 from telesurg.sim import NANO25_FORCE_RESOLUTION_N, NANO25_TORQUE_RESOLUTION_NM, LayeredTissue, TissueParams
 
@@ -117,7 +118,8 @@ class SeesTheSite(Protocol):
         ...
 
 
-def _mapping(mapping: MasterSlaveMapping | None) -> MasterSlaveMapping:
+def mapping_or_default(mapping: MasterSlaveMapping | None) -> MasterSlaveMapping:
+    """``mapping``, checked, or ``MasterSlaveMapping()`` if None (the devices' and the stations' default)."""
     from telesurg.kinematics import MasterSlaveMapping
 
     m = MasterSlaveMapping() if mapping is None else mapping
@@ -157,12 +159,6 @@ def start_operator(params: TeleoperatorParams, mapping: MasterSlaveMapping, rng:
     return op, h0
 
 
-def _dt(dt_s: object) -> float:
-    if isinstance(dt_s, bool) or not isinstance(dt_s, int | float) or not (math.isfinite(dt_s) and dt_s > 0.0):
-        raise ConfigError(f"dt_s must be a finite number > 0, found {dt_s!r}")
-    return float(dt_s)
-
-
 # ================================================================================ slave
 class SimulatedSlave:
     """The 8-DOF slave arm, the patient's abdominal wall and the Nano25 sensor, stepped at 1 kHz.
@@ -198,8 +194,8 @@ class SimulatedSlave:
         self.robot = load_slave() if robot is None else robot
         if not isinstance(self.robot, RobotModel):
             raise ConfigError(f"robot must be a RobotModel, found {type(self.robot).__name__}")
-        self.mapping = _mapping(mapping)
-        self.dt_s = _dt(dt_s)
+        self.mapping = mapping_or_default(mapping)
+        self.dt_s = positive(type(self).__name__, "dt_s", dt_s)
         self._geo = _chain.geometry(self.mapping)
         self._pm = self.robot.pinocchio_model
         self._pd = self._pm.createData()
@@ -240,8 +236,8 @@ class SimulatedSlave:
             tissue = LayeredTissue(tissue)
         if not isinstance(tissue, LayeredTissue):
             raise ConfigError(f"tissue must be a LayeredTissue or TissueParams, found {type(tissue).__name__}")
-        if noise_rng is not None and not isinstance(noise_rng, np.random.Generator):
-            raise ConfigError(f"noise_rng must be a numpy.random.Generator, found {type(noise_rng).__name__}")
+        if noise_rng is not None:
+            check_rng("SimulatedSlave.reset (noise_rng)", noise_rng)
         self._q = np.array(self.robot.check_q(q, within_limits=True), dtype=np.float64)
         self._tissue = tissue
         self._rng = noise_rng
@@ -362,8 +358,8 @@ class SimulatedMaster:
     def __init__(self, *, mapping: MasterSlaveMapping | None = None, dt_s: float = 1e-3) -> None:
         from telesurg.teleop import _chain
 
-        self.mapping = _mapping(mapping)
-        self.dt_s = _dt(dt_s)
+        self.mapping = mapping_or_default(mapping)
+        self.dt_s = positive(type(self).__name__, "dt_s", dt_s)
         m = self.mapping
         self._m2p_rows = [[float(v) for v in row] for row in m.master2port]
         self._geo = _chain.geometry(m)
@@ -507,8 +503,8 @@ class ReplayMaster:
         if not isinstance(demo, Demonstration):
             raise ConfigError(f"demo must be a Demonstration, found {type(demo).__name__}")
         self.demo = demo
-        self.mapping = _mapping(mapping)
-        self.dt_s = _dt(dt_s)
+        self.mapping = mapping_or_default(mapping)
+        self.dt_s = positive(type(self).__name__, "dt_s", dt_s)
         m = self.mapping
         t = np.asarray(demo.t_s, dtype=np.float64)
         grid = t[0] + self.dt_s * np.arange(int(math.floor((t[-1] - t[0]) / self.dt_s)) + 1)

@@ -51,6 +51,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from telesurg._clock import Clock, MonotonicClock
+from telesurg._validation import check_rng
 from telesurg.errors import ConfigError
 from telesurg.link import Button, Command, SafetyState, State, Status
 from telesurg.teleop._supervisor import Transition
@@ -299,8 +300,7 @@ class SlaveSession(_Session):
         from telesurg.teleop._stations import SlaveStation
         from telesurg.teleop._supervisor import Supervisor
 
-        if not isinstance(rng, np.random.Generator):
-            raise ConfigError(f"rng must be a numpy.random.Generator, found {type(rng).__name__}")
+        check_rng("SlaveSession", rng)
         from telesurg.teleop._foxglove import ArmFrames
 
         robot = load_slave()
@@ -452,8 +452,7 @@ class MasterSession(_Session):
         from telesurg.kinematics import MasterSlaveMapping
         from telesurg.teleop._stations import MasterStation
 
-        if not isinstance(rng, np.random.Generator):
-            raise ConfigError(f"rng must be a numpy.random.Generator, found {type(rng).__name__}")
+        check_rng("MasterSession", rng)
         try:
             self.mode = FeedbackMode(mode)
         except ValueError:

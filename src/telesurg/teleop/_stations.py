@@ -57,9 +57,10 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 from numpy.typing import NDArray
 
+from telesurg._validation import non_negative, positive
 from telesurg.errors import ConfigError
 from telesurg.link import Button, Command, SafetyState, State, Status
-from telesurg.teleop._devices import MasterDevice, SeesTheSite, SlaveDevice, _dt, _mapping
+from telesurg.teleop._devices import MasterDevice, SeesTheSite, SlaveDevice, mapping_or_default
 
 if TYPE_CHECKING:  # heavy imports (numba, pinocchio) are deferred to construction
     from telesurg.haptics import HapticRenderer, OutputViews
@@ -77,12 +78,6 @@ _SENSOR_OK = int(Status.SENSOR_OK)
 _PREDICTED = int(Status.COMMAND_PREDICTED)
 _IN_CAVITY = int(Status.IN_CAVITY)
 _FRESH, _PREDICTING, _FAULT = int(SafetyState.FRESH), int(SafetyState.PREDICTING), int(SafetyState.FAULT)
-
-
-def _non_negative(name: str, value: object) -> float:
-    if isinstance(value, bool) or not isinstance(value, int | float) or not (math.isfinite(value) and value >= 0.0):
-        raise ConfigError(f"{name} must be a finite number >= 0, found {value!r}")
-    return float(value)
 
 
 def _check_predictor(name: str, p: Any) -> Any:
@@ -156,15 +151,17 @@ class MasterStation:
             raise ConfigError(f"renderer must be a HapticRenderer, found {type(renderer).__name__}")
         self.device = device
         self.renderer = renderer
-        self.mapping = _mapping(mapping)
+        self.mapping = mapping_or_default(mapping)
         self.force_predictor = _check_predictor("force_predictor", force_predictor)
-        self.feedback_latency_s = _non_negative("feedback_latency_s", feedback_latency_s)
-        self.contact_force_N = _non_negative("contact_force_N", contact_force_N)
-        self.dt_s = _dt(dt_s)
-        self.fade_after_s = None if fade_after_s is None else _non_negative("fade_after_s", fade_after_s)
-        fade = _non_negative("fade_s", fade_s)
+        self.feedback_latency_s = non_negative("MasterStation", "feedback_latency_s", feedback_latency_s)
+        self.contact_force_N = non_negative("MasterStation", "contact_force_N", contact_force_N)
+        self.dt_s = positive("MasterStation", "dt_s", dt_s)
+        if fade_after_s is not None:
+            fade_after_s = non_negative("MasterStation", "fade_after_s", fade_after_s)
+        self.fade_after_s = fade_after_s
+        fade = non_negative("MasterStation", "fade_s", fade_s)
         if fade == 0.0:
-            raise ConfigError("fade_s must be > 0 (a zero-length fade is a force step)")
+            raise ConfigError("MasterStation: fade_s must be > 0 (a zero-length fade is a force step)")
         self.fade_s = fade
         self._geo = _chain.geometry(self.mapping)
         self._differentiate = not callable(getattr(type(device), "measured_cv", None))
@@ -404,9 +401,9 @@ class SlaveStation:
         self.device = device
         self.ik = ik
         self.start_ik = ik if start_ik is None else start_ik
-        self.mapping = _mapping(mapping)
+        self.mapping = mapping_or_default(mapping)
         self.position_predictor = _check_predictor("position_predictor", position_predictor)
-        self.contact_force_N = _non_negative("contact_force_N", contact_force_N)
+        self.contact_force_N = non_negative("SlaveStation", "contact_force_N", contact_force_N)
         from telesurg.teleop._supervisor import Supervisor
 
         if supervisor is not None and not isinstance(supervisor, Supervisor):

@@ -161,6 +161,7 @@ from typing import Any, NamedTuple
 
 import numpy as np
 
+from telesurg._validation import non_negative, positive, real
 from telesurg.errors import ConfigError, SafetyError
 from telesurg.link import SafetyState
 
@@ -215,15 +216,6 @@ class SupervisorOutput(NamedTuple):
     transition: Transition | None
 
 
-def _finite(name: str, value: Any) -> float:
-    if isinstance(value, bool) or not isinstance(value, int | float | np.integer | np.floating):
-        raise ConfigError(f"{name} must be a number, found {value!r}")
-    v = float(value)
-    if not math.isfinite(v):
-        raise ConfigError(f"{name} must be finite, found {value!r}")
-    return v
-
-
 def _vec3(name: str, value: Any) -> tuple[float, float, float]:
     try:
         items = list(value)
@@ -231,7 +223,7 @@ def _vec3(name: str, value: Any) -> tuple[float, float, float]:
         raise ConfigError(f"{name} must be 3 numbers (x, y, z) in mm, found {value!r}") from None
     if len(items) != 3:
         raise ConfigError(f"{name} must be 3 numbers (x, y, z) in mm, found {len(items)}: {value!r}")
-    x, y, z = (_finite(f"{name}[{i}]", v) for i, v in enumerate(items))
+    x, y, z = (real("SupervisorParams", f"{name}[{i}]", v) for i, v in enumerate(items))
     return (x, y, z)
 
 
@@ -309,7 +301,7 @@ class SupervisorParams:
             "depth_limit_mm", "depth_margin_mm", "force_limit_N", "max_speed_mm_per_s",
             "resume_tolerance_mm", "rearm_tolerance_mm", "rearm_fresh_s", "rearm_gap_s",
         ):  # fmt: skip
-            object.__setattr__(self, name, _finite(name, getattr(self, name)))
+            object.__setattr__(self, name, real("SupervisorParams", name, getattr(self, name)))
         lo = _vec3("workspace_min_mm", self.workspace_min_mm)
         hi = _vec3("workspace_max_mm", self.workspace_max_mm)
         object.__setattr__(self, "workspace_min_mm", lo)
@@ -318,11 +310,9 @@ class SupervisorParams:
             "fresh_s", "retract_speed_mm_per_s", "depth_limit_mm", "force_limit_N", "max_speed_mm_per_s",
             "resume_tolerance_mm", "rearm_tolerance_mm",
         ):  # fmt: skip
-            if not getattr(self, name) > 0:
-                raise ConfigError(f"{name} must be > 0, found {getattr(self, name)!r}")
+            positive("SupervisorParams", name, getattr(self, name))
         for name in ("depth_margin_mm", "rearm_fresh_s"):
-            if not getattr(self, name) >= 0:
-                raise ConfigError(f"{name} must be >= 0, found {getattr(self, name)!r}")
+            non_negative("SupervisorParams", name, getattr(self, name))
         if not self.fresh_s < self.hold_after_s < self.retract_after_s:
             raise ConfigError(
                 "timings must satisfy fresh_s < hold_after_s < retract_after_s, found "
