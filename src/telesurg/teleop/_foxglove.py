@@ -34,11 +34,11 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from telesurg.errors import ConfigError
-from telesurg.teleop._log import FrameTransform
+from telesurg.teleop._log_schema import FrameTransform
 
 if TYPE_CHECKING:
     from telesurg.kinematics import MasterSlaveMapping, RobotModel
-    from telesurg.teleop._log import SessionLog
+    from telesurg.teleop._log_writer import SessionLog
 
 __all__ = [
     "PORT_FRAME",
