@@ -11,7 +11,7 @@ from scipy import stats
 
 from telesurg.errors import ConfigError
 from telesurg.experiments import AssistanceConfig, kruskal_wallis_exact, plan_study
-from telesurg.experiments._assistance import GROUPS, PAPER_TABLE1, PAPER_TABLE2
+from telesurg.experiments._study_result import GROUPS, PAPER_TABLE1, PAPER_TABLE2
 
 
 def brute_force_pvalue(*samples: np.ndarray) -> tuple[float, int]:

@@ -12,7 +12,7 @@ import pytest
 
 from telesurg.cli import main
 from telesurg.experiments import AssistanceConfig, AssistanceResult, ProcessExecutor, run_assistance
-from telesurg.experiments._assistance import GROUPS, _run_trial_task, _TrialTask
+from telesurg.experiments._novice_study import GROUPS, _run_trial_task, _TrialTask
 from telesurg.model import ExpertModel, model_to_dict
 from telesurg.report import assistance_section, write_html
 

@@ -272,4 +272,4 @@ def register_experiment_commands(app: typer.Typer) -> None:
     """Add ``experiment …`` and ``replay`` to the ``telesurg`` app."""
     app.add_typer(experiment_app, name="experiment")
     app.command("replay")(replay)
-from telesurg.cli import _assistance_cli  # noqa: E402,F401 - registers "experiment assistance" on experiment_app
+from telesurg.cli import _study_cli  # noqa: E402,F401 - registers "experiment assistance" on experiment_app

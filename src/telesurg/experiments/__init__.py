@@ -5,38 +5,43 @@
 * Beyond the paper, one-way delay with jitter: :class:`DelayConfig`,
   :func:`run_delay` → :class:`DelayResult`.
 * A user's recording through one impaired channel: :func:`replay`.
+* Experiment 2 (section 3.2, Tables 1-2, Fig. 8), the simulated novice study
+  of haptic assistance: :class:`AssistanceConfig`, :func:`run_assistance` →
+  :class:`AssistanceResult`; its exact test: :func:`kruskal_wallis_exact`.
 
-``transmission`` and ``delay`` are also reachable as namespaces
+``transmission``, ``delay`` and ``assistance`` are also reachable as namespaces
 (``telesurg.experiments.transmission.run(config, seed)``).
 
-Both follow the protocol of :mod:`telesurg.experiments._protocol` (fresh data
-and a leave-one-out model per seed, baselines tuned on training data only,
-a documented randomness scheme) and run on any executor with identical
-results: :class:`SerialExecutor`, :class:`ProcessExecutor` (local processes)
-or :class:`DaskExecutor` (a Dask cluster).  Summary statistics:
-:func:`mean_ci`, :func:`paired_difference`.
+Experiment 1 and the delay sweep follow the protocol of
+:mod:`telesurg.experiments._protocol` (fresh data and a leave-one-out model
+per seed, baselines tuned on training data only, a documented randomness
+scheme).  Every experiment runs on any executor with identical results:
+:class:`SerialExecutor`, :class:`ProcessExecutor` (local processes) or
+:class:`DaskExecutor` (a Dask cluster).  Summary statistics:
+:func:`mean_ci`, :func:`paired_difference`, :func:`kruskal_wallis_exact`.
 """
 
-from telesurg.experiments import _assistance as assistance  # noqa: F401 - namespace (a module: not in __all__)
 from telesurg.experiments import _delay as delay  # noqa: F401 - namespace (a module: not in __all__)
+from telesurg.experiments import _novice_study as assistance  # noqa: F401 - namespace (a module: not in __all__)
 from telesurg.experiments import _transmission as transmission  # noqa: F401 - namespace
-from telesurg.experiments._assistance import (
-    AssistanceConfig,
-    AssistanceResult,
-    KruskalWallisResult,
-    StudyPlan,
-    kruskal_wallis_exact,
-    plan_study,
-)
-from telesurg.experiments._assistance import run as run_assistance
 from telesurg.experiments._cell import Cell
 from telesurg.experiments._delay import DelayConfig, DelayResult
 from telesurg.experiments._delay import run as run_delay
 from telesurg.experiments._exec import DaskExecutor, Executor, ProcessExecutor, SerialExecutor, make_executor
+from telesurg.experiments._novice_study import AssistanceConfig, StudyPlan, plan_study
+from telesurg.experiments._novice_study import run as run_assistance
 from telesurg.experiments._predictors import PREDICTORS, REFERENCE
 from telesurg.experiments._replay import REPLAY_PARAMS, replay
-from telesurg.experiments._stats import MeanCI, PairedDifference, mean_ci, paired_difference
+from telesurg.experiments._stats import (
+    KruskalWallisResult,
+    MeanCI,
+    PairedDifference,
+    kruskal_wallis_exact,
+    mean_ci,
+    paired_difference,
+)
 from telesurg.experiments._streams import STREAM_KINDS, Breakthrough, Stream, streams_from_demo
+from telesurg.experiments._study_result import AssistanceResult
 from telesurg.experiments._transmission import PAPER_AVERAGE_CASE, TransmissionConfig, TransmissionResult
 from telesurg.experiments._transmission import run as run_transmission
 

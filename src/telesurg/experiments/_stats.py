@@ -11,6 +11,11 @@ Two predictors scored on the *same* seeds (the same demonstrations, model and
 impaired stream) are compared by the per-seed differences ``a_s - b_s``
 (a paired t interval, :func:`paired_difference`): the variation between
 seeds -- one insertion is harder than another -- cancels.
+
+Experiment 2 compares groups of participants by the **exact** Kruskal-Wallis
+test (:func:`kruskal_wallis_exact`): with five participants a group, the
+chi-square approximation of ``scipy.stats.kruskal`` is far from the exact
+null distribution, which is small enough to count.
 """
 
 from __future__ import annotations
@@ -24,7 +29,10 @@ from scipy import stats
 
 from telesurg.errors import ConfigError
 
-__all__ = ["MeanCI", "PairedDifference", "mean_ci", "paired_difference"]
+__all__ = ["KruskalWallisResult", "MeanCI", "PairedDifference", "kruskal_wallis_exact", "mean_ci", "paired_difference"]
+
+# Largest dynamic-programming table of the exact Kruskal-Wallis test (float64 entries).
+_MAX_DP_STATES = 30_000_000
 
 
 @dataclass(frozen=True)
@@ -158,3 +166,153 @@ def paired_difference(a: ArrayLike, b: ArrayLike, level: float = 0.95) -> Paired
         mx, my = float(np.mean(x)), float(np.mean(y))
         rel = 1.0 - mx / my if (math.isfinite(mx) and math.isfinite(my) and my != 0.0) else math.nan
     return PairedDifference(mean_ci(d, level), rel, int(np.sum(x < y)), int(x.size))
+
+
+# ============================================================== exact Kruskal-Wallis
+@dataclass(frozen=True)
+class KruskalWallisResult:
+    """An exact Kruskal-Wallis test.
+
+    Attributes
+    ----------
+    statistic : float
+        ``H``, tie-corrected.
+    pvalue : float
+        ``P(H >= H_observed)`` over all assignments of the pooled ranks to
+        groups of the observed sizes (each equally likely under the null).
+    n_assignments : int
+        Number of those assignments (the multinomial coefficient).
+    pvalue_chi2 : float
+        The chi-square approximation (``scipy.stats.kruskal``), for comparison.
+    """
+
+    statistic: float
+    pvalue: float
+    n_assignments: int
+    pvalue_chi2: float
+
+
+def kruskal_wallis_exact(*samples: ArrayLike) -> KruskalWallisResult:
+    """Exact Kruskal-Wallis test by enumeration of rank assignments (dynamic programme).
+
+    Parameters
+    ----------
+    *samples : array_like
+        Two or more groups of observations (finite).
+
+    Returns
+    -------
+    KruskalWallisResult
+
+    Raises
+    ------
+    ConfigError
+        With fewer than two non-empty groups, non-finite values, all values
+        equal, or a problem too large to enumerate.
+
+    Notes
+    -----
+    The statistic depends on an assignment only through the groups' rank
+    sums, ``H = [12 / (N (N+1)) sum R_j^2 / n_j - 3 (N+1)] / C`` (``C`` the tie
+    correction, the same for every assignment), so the null distribution is
+    the distribution of the rank sums over all ``N! / prod n_j!`` equally
+    likely assignments.  It is counted exactly by processing the pooled
+    observations one by one and tracking, for every reachable (count, rank
+    sum) of groups ``1..k-1``, the number of ways to reach it (doubled
+    mid-ranks keep the sums integer when there are ties).  For 3 groups of 5
+    that is 756,756 assignments in ~0.6 M states; the tests check the result
+    against a brute-force enumeration.
+
+    Examples
+    --------
+    >>> r = kruskal_wallis_exact([1, 2, 3], [4, 5, 6], [7, 8, 9])
+    >>> r.n_assignments, round(r.pvalue, 5)   # 6 of 1680 assignments are this extreme
+    (1680, 0.00357)
+    """
+    groups = [np.asarray(s, dtype=np.float64).ravel() for s in samples]
+    if len(groups) < 2 or any(g.size == 0 for g in groups):
+        raise ConfigError("the Kruskal-Wallis test needs at least two non-empty groups")
+    pooled = np.concatenate(groups)
+    if not np.all(np.isfinite(pooled)):
+        raise ConfigError("Kruskal-Wallis: observations must be finite")
+    sizes = [int(g.size) for g in groups]
+    n_total = int(pooled.size)
+    ranks = stats.rankdata(pooled)
+    r2 = np.rint(2.0 * ranks).astype(np.int64)  # doubled mid-ranks: integers
+    _, tie_counts = np.unique(pooled, return_counts=True)
+    tie = 1.0 - float(np.sum(tie_counts**3 - tie_counts)) / float(n_total**3 - n_total)
+    if tie <= 0.0:
+        raise ConfigError("Kruskal-Wallis: all observations are equal")
+    k = len(groups)
+    # Observed sum of R_j^2 / n_j (doubled ranks) and H.
+    bounds = np.cumsum([0, *sizes])
+    sums_obs = [int(np.sum(r2[bounds[j] : bounds[j + 1]])) for j in range(k)]
+    stat_obs = sum(s * s / n for s, n in zip(sums_obs, sizes, strict=True))
+    h_obs = (12.0 / (n_total * (n_total + 1)) * (stat_obs / 4.0) - 3.0 * (n_total + 1)) / tie
+    final, s_max = _rank_sum_counts(r2, sizes)
+    m = k - 1
+    grids = np.meshgrid(*[np.arange(s + 1, dtype=np.float64) for s in s_max], indexing="ij")
+    rest = float(np.sum(r2)) - sum(grids)
+    stat = sum(g * g / n for g, n in zip(grids, sizes[:m], strict=True)) + rest * rest / sizes[m]
+    total = float(np.sum(final))
+    n_assign = math.factorial(n_total)
+    for n in sizes:
+        n_assign //= math.factorial(n)
+    if abs(total - n_assign) > 0.5:  # pragma: no cover - an internal invariant
+        raise ConfigError(f"exact Kruskal-Wallis: counted {total} assignments, expected {n_assign}")
+    extreme = stat >= stat_obs - 1e-9 * max(1.0, abs(stat_obs))
+    p = float(np.sum(final[extreme & (rest >= 0)])) / total
+    p_chi2 = float(stats.chi2.sf(h_obs, k - 1))
+    return KruskalWallisResult(float(h_obs), min(1.0, p), n_assign, p_chi2)
+
+
+def _rank_sum_counts(r2: np.ndarray, sizes: list[int]) -> tuple[np.ndarray, list[int]]:
+    """The dynamic programme of :func:`kruskal_wallis_exact` over groups ``1..k-1`` (group ``k`` takes the rest).
+
+    Parameters
+    ----------
+    r2 : ndarray of int, shape (N,)
+        Doubled mid-ranks of the pooled observations.
+    sizes : list of int
+        The groups' sizes (``k`` of them, summing to ``N``).
+
+    Returns
+    -------
+    final : ndarray, shape (s_max_1 + 1, ..., s_max_{k-1} + 1)
+        ``final[s_1, ..., s_{k-1}]``: the number of assignments in which
+        group ``j`` has the doubled rank sum ``s_j``.
+    s_max : list of int
+        The largest doubled rank sum each of the first ``k - 1`` groups can have.
+
+    Raises
+    ------
+    ConfigError
+        If the table would exceed ``_MAX_DP_STATES`` entries.
+    """
+    k = len(sizes)
+    r_sorted = np.sort(r2)[::-1]
+    s_max = [int(np.sum(r_sorted[: sizes[j]])) for j in range(k - 1)]
+    shape = tuple(sizes[j] + 1 for j in range(k - 1)) + tuple(s + 1 for s in s_max)
+    n_states = int(np.prod(shape))
+    if n_states > _MAX_DP_STATES:
+        raise ConfigError(
+            f"exact Kruskal-Wallis with group sizes {sizes} needs {n_states:,} states "
+            f"(> {_MAX_DP_STATES:,}): use fewer or smaller groups (e.g. participant means)"
+        )
+    ways = np.zeros(shape)
+    ways[(0,) * (2 * (k - 1))] = 1.0
+    m = k - 1
+    for r in r2.tolist():
+        new = ways.copy()  # the observation goes to group k
+        for j in range(m):
+            if r > s_max[j]:
+                continue
+            dst = [slice(None)] * (2 * m)
+            src = [slice(None)] * (2 * m)
+            dst[j] = slice(1, None)
+            src[j] = slice(None, -1)
+            dst[m + j] = slice(r, None)
+            src[m + j] = slice(None, s_max[j] + 1 - r)
+            new[tuple(dst)] += ways[tuple(src)]
+        ways = new
+    return ways[tuple(sizes[:m])], s_max

@@ -1,14 +1,14 @@
 """Figures (matplotlib) and the HTML report.  A leaf: nothing below imports it."""
 
-from telesurg.report._assistance_report import (
+from telesurg.report._figures import figure_bic, figure_gmm, figure_gmr, figure_profiles, save_figure
+from telesurg.report._html import Section, Table, write_html
+from telesurg.report._model_report import model_figures, model_section
+from telesurg.report._study_report import (
     assistance_figures,
     assistance_section,
     figure_fig8,
     figure_trials,
 )
-from telesurg.report._figures import figure_bic, figure_gmm, figure_gmr, figure_profiles, save_figure
-from telesurg.report._html import Section, Table, write_html
-from telesurg.report._model_report import model_figures, model_section
 from telesurg.report._transmission_report import (
     delay_figures,
     delay_section,

@@ -1,4 +1,4 @@
-"""``telesurg experiment assistance``: the paper's Experiment 2 (Tables 1-2, Fig. 8).
+"""``telesurg experiment assistance``: the paper's Experiment 2, the simulated novice study (Tables 1-2, Fig. 8).
 
 Importing this module registers the command on the ``experiment`` sub-app of
 :mod:`telesurg.cli._experiment` (that module imports this one);

@@ -1,4 +1,4 @@
-"""Experiment 2 in the report: Fig. 8-style box plots, Tables 1-2 against the paper, example trials.
+"""Experiment 2, the simulated novice study, in the report: Fig. 8-style box plots, Tables 1-2, example trials.
 
 Uses matplotlib's object API (``Figure`` + Agg canvas), like :mod:`telesurg.report._figures`.
 """
@@ -6,14 +6,19 @@ Uses matplotlib's object API (``Figure`` + Agg canvas), like :mod:`telesurg.repo
 from __future__ import annotations
 
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 from matplotlib.figure import Figure
 
+from telesurg.errors import ConfigError
 from telesurg.experiments import AssistanceResult
-from telesurg.experiments._assistance import GROUPS, METRICS, PAIRS, PAPER_TABLE1
+from telesurg.experiments._study_result import GROUPS, METRICS, PAIRS, PAPER_TABLE1
 from telesurg.report._figures import save_figure
 from telesurg.report._html import Section, Table
+
+if TYPE_CHECKING:
+    from telesurg.haptics import AssistanceParams, ForceScaling
 
 __all__ = ["assistance_figures", "assistance_section", "figure_fig8", "figure_trials"]
 
@@ -23,6 +28,14 @@ _TITLES = {
     "DV": "(b) instrument deviation DV (mm)",
     "PF": "(c) peak force PF (N)",
 }
+
+
+def _loop_settings(result: AssistanceResult) -> tuple[AssistanceParams, ForceScaling]:
+    """The study loop's assistance law and force scaling (``ClosedLoopConfig`` fills both in when built)."""
+    loop = result.config.closed_loop
+    if loop.assistance is None or loop.scaling is None:  # pragma: no cover - set by ClosedLoopConfig
+        raise ConfigError("the study's ClosedLoopConfig has no assistance or scaling settings")
+    return loop.assistance, loop.scaling
 
 
 def figure_fig8(result: AssistanceResult) -> Figure:
@@ -44,7 +57,7 @@ def figure_fig8(result: AssistanceResult) -> Figure:
             ax.plot([i], [PAPER_TABLE1[g][key]], "D", color="k", ms=6, mfc="none",
                     label="paper's group mean" if i == 1 else None)
         if metric == "PD":
-            ax.axhline(result.config.closed_loop.assistance.max_depth_mm, color="0.4", ls="--", lw=1)
+            ax.axhline(_loop_settings(result)[0].max_depth_mm, color="0.4", ls="--", lw=1)
         ax.set_title(_TITLES[metric], fontsize=10)
         ax.grid(alpha=0.3, axis="y")
     axes[0].legend(fontsize=8, loc="upper right")
@@ -71,7 +84,7 @@ def figure_trials(result: AssistanceResult) -> Figure:
         axes[1].plot(t, tr.column("fz_N"), color=c)
         axes[2].plot(t, -tr.column("master_fz_N"), color=c)
         axes[3].plot(t, np.hypot(tr.column("tip_x_mm"), tr.column("tip_y_mm")), color=c)
-    axes[0].axhline(result.config.closed_loop.assistance.max_depth_mm, color="0.4", ls="--", lw=1)
+    axes[0].axhline(_loop_settings(result)[0].max_depth_mm, color="0.4", ls="--", lw=1)
     axes[0].set_ylabel("tip depth (mm)")
     axes[1].set_ylabel("slave $f_z$ (N)")
     axes[2].set_ylabel("felt resistance (N)")
@@ -115,11 +128,11 @@ def _direction_sentences(result: AssistanceResult) -> list[str]:
 
 def _explanations(result: AssistanceResult) -> list[str]:
     """Model facts behind the effects, with the numbers of this run."""
-    wall = result.config.closed_loop.assistance.max_depth_mm
+    assistance, scaling = _loop_settings(result)
+    wall = assistance.max_depth_mm
     beyond = {g: np.mean([r["PD_mm"] > wall for r in result.trials if r["group"] == g]) for g in GROUPS}
     over = {g: np.mean([r["PD_mm"] - r["breakthrough_depth_mm"] for r in result.trials
                         if r["group"] == g and r["breakthrough_depth_mm"] is not None]) for g in GROUPS}
-    scaling = result.config.closed_loop.scaling
     ms = result.config.closed_loop.motion_scale
     return [
         "Why the effects look as they do in this model. "
@@ -135,7 +148,7 @@ def _explanations(result: AssistanceResult) -> list[str]:
         f"Force reflection scales the slave's load by {scaling.force_scale:.3f} and the motion by {ms:g}, so the "
         f"wall's lateral stiffness (~1 N/mm at the slave) reaches the hand as ~{scaling.force_scale * ms:.2f} N/mm "
         "against a 1-2.5 N/mm hand: HA barely holds the drifting hand (DV); PEDA's deviation band renders "
-        f"{result.config.closed_loop.assistance.stiffness_N_per_mm:g} N/mm at the master beyond the expert's "
+        f"{assistance.stiffness_N_per_mm:g} N/mm at the master beyond the expert's "
         "+-2 sigma, which does. With 5 participants per group, which participants the randomisation puts in a group "
         "moves the group means as much as these effects; the counterfactual analysis (every participant in every "
         "condition) separates the two"
