@@ -134,6 +134,7 @@ class LayeredTissue:
         self._names = tuple(la.name for la in layers)
         self._k1 = float(params.tent_k1_N_per_mm)
         self._k2 = float(params.tent_k2_N_per_mm2)
+        self._k1sq = self._k1 * self._k1
         self._mu = float(params.friction_N_per_mm)
         self._xpre = float(params.presliding_mm)
         self._klat = float(params.lateral_stiffness_N_per_mm2)
@@ -264,10 +265,19 @@ class LayeredTissue:
         (N, N m).
         """
         self._t += dt
-        k1 = self._k1
-        k2 = self._k2
-        k1sq = k1 * k1
-        # Dahl friction state, exact for a monotone displacement within the step.
+        ff = self._shaft_friction(z)
+        fz, s_tip = self._front(z, ff)
+        return self._loads(x, y, fz, s_tip, omega)
+
+    def _tent_mm(self, force_N: float) -> float:
+        """Tenting ``w`` of the wall under an axial load: the inverse of ``F = k1 w + k2 w |w|``, mm."""
+        return 2.0 * force_N / (self._k1 + math.sqrt(self._k1sq + 4.0 * self._k2 * abs(force_N)))
+
+    def _shaft_friction(self, z: float) -> float:
+        """Advance the Dahl friction state to the tip at ``z``; the shaft friction, N (last step's contact length).
+
+        The state is exact for a monotone displacement within the step.
+        """
         zp = self._z_prev
         if zp is not None:
             dz = z - zp
@@ -276,26 +286,34 @@ class LayeredTissue:
             elif dz < 0.0:
                 self._dahl = -1.0 + (1.0 + self._dahl) * math.exp(dz / self._xpre)
         self._z_prev = z
-        ff = self._mu * self._len * self._dahl  # shaft friction, N (contact length of the last step)
+        return self._mu * self._len * self._dahl
 
+    def _front(self, z: float, ff: float) -> tuple[float, float]:
+        """The tip at ``z`` against the layers (punctures, cutting, tenting) with shaft friction ``ff``.
+
+        Returns the axial load ``fz`` (front force plus friction, N) and the
+        material depth of the tip, mm; records punctures and the wall's tenting.
+        """
+        k1 = self._k1
+        k2 = self._k2
+        tent = self._tent_mm
         b = self._b
         n = self._n
         r = self._r
         s_cut = self._s_cut
-        force_before = 0.0
         ruptured_now = 0
         while True:
             if r < n and s_cut >= b[r]:
                 # The tip presses the intact surface of layer r.
                 off = self._fc[r - 1] if r > 0 else 0.0
                 x_rel = z - b[r]
-                w0 = 2.0 * ff / (k1 + math.sqrt(k1sq + 4.0 * k2 * abs(ff)))
+                w0 = tent(ff)
                 if x_rel <= w0:
                     front = 0.0
                     s_tip = z - w0
                     break
                 f1 = off + ff
-                w1 = 2.0 * f1 / (k1 + math.sqrt(k1sq + 4.0 * k2 * abs(f1)))
+                w1 = tent(f1)
                 if x_rel <= w1:
                     front = k1 * x_rel + k2 * x_rel * abs(x_rel) - ff
                     s_tip = b[r]
@@ -307,8 +325,7 @@ class LayeredTissue:
                 front = off + fl
                 s_tip = b[r]
                 if fl > self._fp[r]:
-                    force_before = front + ff
-                    self._events.append(PunctureEvent(self._t, r, self._names[r], z, force_before, math.nan))
+                    self._events.append(PunctureEvent(self._t, r, self._names[r], z, front + ff, math.nan))
                     ruptured_now += 1
                     r += 1
                     self._d = 0.0
@@ -317,18 +334,18 @@ class LayeredTissue:
             if r == n and s_cut >= b[n]:
                 # Through the wall: only the shaft friction is left.
                 front = 0.0
-                s_tip = z - 2.0 * ff / (k1 + math.sqrt(k1sq + 4.0 * k2 * abs(ff)))
+                s_tip = z - tent(ff)
                 break
             # The cut front lies inside ruptured layer r - 1.
             fcut = self._fc[r - 1]
             x_rel = z - s_cut
-            w0 = 2.0 * ff / (k1 + math.sqrt(k1sq + 4.0 * k2 * abs(ff)))
+            w0 = tent(ff)
             if x_rel <= w0:
                 front = 0.0
                 s_tip = z - w0
                 break
             f1 = fcut + ff
-            w1 = 2.0 * f1 / (k1 + math.sqrt(k1sq + 4.0 * k2 * abs(f1)))
+            w1 = tent(f1)
             if x_rel <= w1:
                 front = k1 * x_rel + k2 * x_rel * abs(x_rel) - ff
                 s_tip = s_cut
@@ -343,14 +360,21 @@ class LayeredTissue:
         self._r = r
         self._s_cut = s_cut
         self._s_tip = s_tip
-
         fz = front + ff
-        self._w = 2.0 * fz / (k1 + math.sqrt(k1sq + 4.0 * k2 * abs(fz)))
-        if ruptured_now:
+        self._w = tent(fz)
+        if ruptured_now:  # the force after a puncture is the end of its step's
             evs = self._events
             for i in range(len(evs) - ruptured_now, len(evs)):
                 e = evs[i]
                 evs[i] = PunctureEvent(e.time_s, e.layer, e.layer_name, e.depth_mm, e.force_before_N, fz)
+        return fz, s_tip
+
+    def _loads(self, x: float, y: float, fz: float, s_tip: float, omega: float) -> tuple[float, ...]:
+        """The wrench ``(fx, fy, fz, tx, ty, tz)`` of the axial load ``fz``, the shaft in the wall and the twist.
+
+        Also dates the skin contact (the first positive load; the entry point
+        is the tip's lateral position then) and updates the contact length.
+        """
         if self._contact_t is None and fz > 0.0:
             self._contact_t = self._t
             self._xe = x
