@@ -123,22 +123,8 @@ never makes the arm jump.  A BYE ends the command stream (the next session
 engages afresh); BYE is ignored in RETRACT and FAULT.
 
 Re-arm: FAULT is left only to FRESH, on a *rising edge* of the REARM bit in
-an accepted command (a bit held at fault entry, or stuck, must be released
-first, so a re-arm is always a new, explicit request), and only if
-
-* the link has been fresh for at least ``rearm_fresh_s``: measured from the
-  first accepted command after the last tick that saw its latest command
-  ``rearm_gap_s`` old or more (10 ms at the defaults: up to nine lost ticks in
-  a row, a scheduler stall or commands paced below 1 kHz do not break the
-  streak; a gap of ten ticks does);
-* no ESTOP is asserted and no limit is violated (the depth here without the
-  margin: it must be within the wall);
-* the (clamped) command is within ``rearm_tolerance_mm`` of the measured tip.
-
-A refused request is counted in ``rearm_refusals`` by reason (``"estop"``,
-the limit reasons, ``"link not fresh"``, ``"command far from tip"``, checked
-in that order), described in ``last_rearm_refusal``, and leaves the fault
-latched.  :meth:`Supervisor.reset` refuses to clear a latched fault.
+an accepted command, with a fresh link, no violated limit and the command
+near the tip (the rules: :mod:`telesurg.teleop._supervisor_faults`).
 
 IDLE after a BYE holds the tool where it is, in the patient or not: the
 master chose to stop, and IDLE never moves the arm.
@@ -155,15 +141,23 @@ from __future__ import annotations
 
 import math
 from collections import deque
-from dataclasses import asdict, dataclass
 from math import isfinite, sqrt
-from typing import Any, NamedTuple
+from typing import Any
 
 import numpy as np
 
-from telesurg._validation import non_negative, positive, real
 from telesurg.errors import ConfigError, SafetyError
 from telesurg.link import SafetyState
+from telesurg.teleop._supervisor_faults import LatchedFaults
+from telesurg.teleop._supervisor_params import (
+    _FOLLOW,
+    _PREDICT,
+    _STAY,
+    _WITHDRAW,
+    SupervisorOutput,
+    SupervisorParams,
+    Transition,
+)
 
 __all__ = ["Supervisor", "SupervisorOutput", "SupervisorParams", "Transition"]
 
@@ -174,11 +168,6 @@ _HOLD = SafetyState.HOLD
 _RETRACT = SafetyState.RETRACT
 _FAULT = SafetyState.FAULT
 
-# Motion modes (what the target does), independent of the state's name.
-_FOLLOW = 0  # rate-limited toward the last accepted command
-_PREDICT = 1  # the station's guarded prediction
-_STAY = 2  # the captured pose
-_WITHDRAW = 3  # retract along -z toward a goal depth, then stay
 
 #: Rejection reasons of commands (keys of ``rejected_commands``).
 _REJECT_REASONS = ("non-finite", "workspace", "speed", "far from tip")
@@ -190,164 +179,7 @@ _INF = math.inf
 _new_output = tuple.__new__  # SupervisorOutput without the NamedTuple's keyword handling (the 1 kHz path)
 
 
-class Transition(NamedTuple):
-    """One change of state (or of the motion inside FAULT)."""
-
-    t_s: float
-    """Time of the tick, s (the caller's clock: ``t_ns * 1e-9``)."""
-    from_state: SafetyState
-    to_state: SafetyState
-    reason: str
-    """A fixed string (the module table); tests and logs match on it."""
-    detail: str = ""
-    """Human-readable numbers behind the reason (e.g. ``"force 83.1 N > 80 N"``)."""
-
-
-class SupervisorOutput(NamedTuple):
-    """What the arm may do this tick."""
-
-    state: SafetyState
-    target_mm: np.ndarray | None
-    """Setpoint, port frame, mm, shape (3,), read-only and overwritten by the next step;
-    ``None`` in PREDICTING (use the prediction, through :meth:`Supervisor.guard_prediction`)."""
-    use_prediction: bool
-    horizon_s: float
-    """Time since the last accepted command, s (``inf`` before the first)."""
-    transition: Transition | None
-
-
-def _vec3(name: str, value: Any) -> tuple[float, float, float]:
-    try:
-        items = list(value)
-    except TypeError:
-        raise ConfigError(f"{name} must be 3 numbers (x, y, z) in mm, found {value!r}") from None
-    if len(items) != 3:
-        raise ConfigError(f"{name} must be 3 numbers (x, y, z) in mm, found {len(items)}: {value!r}")
-    x, y, z = (real("SupervisorParams", f"{name}[{i}]", v) for i, v in enumerate(items))
-    return (x, y, z)
-
-
-@dataclass(frozen=True)
-class SupervisorParams:
-    """Limits and timings of the supervisor (validated at construction).
-
-    Parameters
-    ----------
-    fresh_s : float, default 0.002
-        A command is fresh for this long after it is accepted (``gap < fresh_s``);
-        2 ms on a 1 ms grid bridges one lost packet with the last command.
-    hold_after_s : float, default 0.050
-        Longest prediction horizon: HOLD once ``gap > hold_after_s``.
-    retract_after_s : float, default 0.5
-        RETRACT once ``gap > retract_after_s``.
-    retract_speed_mm_per_s : float, default 5.0
-        Speed of every retraction along ``-z``.
-    retract_to_depth_mm : float, default 0.0
-        Depth a link-loss retraction stops at (0: out of the patient).
-    depth_limit_mm : float, default 45.0
-        The depth wall (the paper's maximum permissible depth, section 3.2):
-        commands are clamped to it.
-    depth_margin_mm : float, default 1.0
-        FAULT when the measured depth exceeds ``depth_limit_mm`` by more than this.
-    force_limit_N : float, default 80.0
-        FAULT when the norm of the measured force exceeds it (the paper's
-        penetration peaks are 59.6–73.1 N).
-    max_speed_mm_per_s : float, default 100.0
-        Fastest accepted command stream, and the rate limit of every target.
-    workspace_min_mm, workspace_max_mm : (float, float, float)
-        Workspace box in the port frame, mm; defaults (-50, -50, -100) and
-        (50, 50, 50) are placeholders to set from the arm's calibrated reach.
-        The box must contain the wall plane and the retract depth.
-    resume_tolerance_mm : float, default 2.0
-        HOLD → FRESH only if the command is this close to the hold pose.
-    rearm_tolerance_mm : float, default 2.0
-        Engage (IDLE) and re-arm (FAULT) only if the command is this close to the tip.
-    rearm_fresh_s : float, default 0.1
-        Re-arm only after the link has been fresh for this long.
-    rearm_gap_s : float, default 0.010
-        The longest gap between accepted commands that still counts as a fresh
-        link for a re-arm (``fresh_s <= rearm_gap_s <= hold_after_s``).  10 ms:
-        a live link on a shared machine has scheduler stalls of a few ms and,
-        after an outage, a rate controller that paces the commands below 1 kHz
-        for a while; both are bridged by the prediction and must not make a
-        re-arm a gamble, while a real drop-out (50 ms: HOLD) still breaks the streak.
-
-    Raises
-    ------
-    ConfigError
-        A value that is not a finite number, or an inconsistent set (the
-        timings must increase, the box must hold the wall, …).
-    """
-
-    fresh_s: float = 0.002
-    hold_after_s: float = 0.050
-    retract_after_s: float = 0.5
-    retract_speed_mm_per_s: float = 5.0
-    retract_to_depth_mm: float = 0.0
-    depth_limit_mm: float = 45.0
-    depth_margin_mm: float = 1.0
-    force_limit_N: float = 80.0
-    max_speed_mm_per_s: float = 100.0
-    workspace_min_mm: tuple[float, float, float] = (-50.0, -50.0, -100.0)
-    workspace_max_mm: tuple[float, float, float] = (50.0, 50.0, 50.0)
-    resume_tolerance_mm: float = 2.0
-    rearm_tolerance_mm: float = 2.0
-    rearm_fresh_s: float = 0.1
-    rearm_gap_s: float = 0.010
-
-    def __post_init__(self) -> None:
-        for name in (
-            "fresh_s", "hold_after_s", "retract_after_s", "retract_speed_mm_per_s", "retract_to_depth_mm",
-            "depth_limit_mm", "depth_margin_mm", "force_limit_N", "max_speed_mm_per_s",
-            "resume_tolerance_mm", "rearm_tolerance_mm", "rearm_fresh_s", "rearm_gap_s",
-        ):  # fmt: skip
-            object.__setattr__(self, name, real("SupervisorParams", name, getattr(self, name)))
-        lo = _vec3("workspace_min_mm", self.workspace_min_mm)
-        hi = _vec3("workspace_max_mm", self.workspace_max_mm)
-        object.__setattr__(self, "workspace_min_mm", lo)
-        object.__setattr__(self, "workspace_max_mm", hi)
-        for name in (
-            "fresh_s", "retract_speed_mm_per_s", "depth_limit_mm", "force_limit_N", "max_speed_mm_per_s",
-            "resume_tolerance_mm", "rearm_tolerance_mm",
-        ):  # fmt: skip
-            positive("SupervisorParams", name, getattr(self, name))
-        for name in ("depth_margin_mm", "rearm_fresh_s"):
-            non_negative("SupervisorParams", name, getattr(self, name))
-        if not self.fresh_s < self.hold_after_s < self.retract_after_s:
-            raise ConfigError(
-                "timings must satisfy fresh_s < hold_after_s < retract_after_s, found "
-                f"{self.fresh_s!r}, {self.hold_after_s!r}, {self.retract_after_s!r}"
-            )
-        if not self.fresh_s <= self.rearm_gap_s <= self.hold_after_s:
-            raise ConfigError(
-                f"rearm_gap_s must lie in [fresh_s, hold_after_s] = [{self.fresh_s!r}, {self.hold_after_s!r}], "
-                f"found {self.rearm_gap_s!r}"
-            )
-        for i, axis in enumerate("xyz"):
-            if not lo[i] < hi[i]:
-                raise ConfigError(
-                    f"workspace_min_mm[{i}] ({axis}) must be < workspace_max_mm[{i}], found {lo[i]} >= {hi[i]}"
-                )
-        if not lo[2] <= self.retract_to_depth_mm < self.depth_limit_mm:
-            raise ConfigError(
-                "retract_to_depth_mm must lie in [workspace_min_mm[2], depth_limit_mm), found "
-                f"{self.retract_to_depth_mm!r} (box from {lo[2]}, wall at {self.depth_limit_mm})"
-            )
-        if not hi[2] >= self.depth_limit_mm:
-            raise ConfigError(
-                f"workspace_max_mm[2] must be >= depth_limit_mm (a command clamped to the wall must lie in the box), "
-                f"found {hi[2]} < {self.depth_limit_mm}"
-            )
-
-    def to_dict(self) -> dict[str, Any]:
-        """The parameters as JSON-ready values (the boxes as lists)."""
-        d = asdict(self)
-        d["workspace_min_mm"] = list(self.workspace_min_mm)
-        d["workspace_max_mm"] = list(self.workspace_max_mm)
-        return d
-
-
-class Supervisor:
+class Supervisor(LatchedFaults):
     """The slave's safety supervisor (see the module docstring for every rule).
 
     Parameters
@@ -552,9 +384,17 @@ class Supervisor:
         if not self._known:
             self._x, self._y, self._z = tx, ty, tz
             self._known = True
-        x0, y0, z0, x1, y1, z1 = self._box
+        new, edge = self._take_command(t_ns, command, rearm, state, tx, ty, tz)
+        stop_cause = self._stop_cause(estop, joints_ok, force_N, tx, ty, tz)
+        too_deep = not depth_mm <= self._fault_depth
+        tr = self._transition(t_ns, state, new, edge, bye, stop_cause, too_deep, tip_mm, depth_mm, force_N,
+                              joints_ok)
+        return self._setpoint(t_ns, dt, depth_mm, tx, ty, tz, tr)
 
-        # 1. Is there a valid command this tick?
+    def _take_command(self, t_ns: int, command: np.ndarray | None, rearm: bool, state: SafetyState, tx: float,
+                      ty: float, tz: float) -> tuple[bool, bool]:
+        """Step 1 of a tick: is there a valid command?  Returns (accepted, re-arm edge)."""
+        x0, y0, z0, x1, y1, z1 = self._box
         new = False
         have_cmd = self._have_cmd
         if command is not None:
@@ -595,34 +435,41 @@ class Supervisor:
         if new:
             edge = rearm and not self._rearm_prev
             self._rearm_prev = rearm
+        return new, edge
 
-        # 2. Limits on the measurements (written so that NaN is a violation).
+    def _stop_cause(self, estop: bool, joints_ok: bool, force_N: np.ndarray, tx: float, ty: float,
+                    tz: float) -> str | None:
+        """Step 2: the limits on the measurements (written so that NaN is a violation); the first one broken."""
+        x0, y0, z0, x1, y1, z1 = self._box
         fx, fy, fz = force_N.tolist()
-        stop_cause = None
         if estop:
-            stop_cause = "estop"
-        elif not joints_ok:
-            stop_cause = "joint limit"
-        elif not fx * fx + fy * fy + fz * fz <= self._force2:
-            stop_cause = "force limit"
-        elif not (x0 <= tx <= x1 and y0 <= ty <= y1 and z0 <= tz <= z1):
-            stop_cause = "workspace"
-        too_deep = not depth_mm <= self._fault_depth
+            return "estop"
+        if not joints_ok:
+            return "joint limit"
+        if not fx * fx + fy * fy + fz * fz <= self._force2:
+            return "force limit"
+        if not (x0 <= tx <= x1 and y0 <= ty <= y1 and z0 <= tz <= z1):
+            return "workspace"
+        return None
 
-        # 3. The state machine.
-        tr = None
+    def _transition(self, t_ns: int, state: SafetyState, new: bool, edge: bool, bye: bool, stop_cause: str | None,
+                    too_deep: bool, tip_mm: np.ndarray, depth_mm: float, force_N: np.ndarray,
+                    joints_ok: bool) -> Transition | None:
+        """Step 3: the state machine (module docstring); the transition taken, if any."""
         if state is _FAULT:
-            tr = self._fault_tick(t_ns, edge, stop_cause, too_deep, tip_mm, depth_mm, force_N, joints_ok)
-        elif stop_cause is not None or too_deep:
-            tr = self._enter_fault(t_ns, stop_cause, too_deep, tip_mm, depth_mm, force_N, joints_ok)
-        elif state is _FRESH or state is _PREDICTING or state is _HOLD:
+            return self._fault_tick(t_ns, edge, stop_cause, too_deep, tip_mm, depth_mm, force_N, joints_ok)
+        if stop_cause is not None or too_deep:
+            return self._enter_fault(t_ns, stop_cause, too_deep, tip_mm, depth_mm, force_N, joints_ok)
+        tr = None
+        if state is _FRESH or state is _PREDICTING or state is _HOLD:
             if bye:
                 tr = self._go(t_ns, _IDLE, "bye")
-                self._x, self._y, self._z = tx, ty, tz
+                self._x, self._y, self._z = tip_mm.tolist()
                 self._mode = _STAY
-                self._have_cmd = have_cmd = False
+                self._have_cmd = False
             elif new:
                 if state is not _FRESH:
+                    tx, ty, tz = tip_mm.tolist()
                     tr = self._resume(t_ns, state, tx, ty, tz)
             else:
                 tr = self._ladder(t_ns, state)
@@ -634,10 +481,13 @@ class Supervisor:
         elif new and not bye:  # IDLE
             tr = self._go(t_ns, _FRESH, "first command")
             self._mode = _FOLLOW
+        return tr
 
-        # 4. The target.
+    def _setpoint(self, t_ns: int, dt: float, depth_mm: float, tx: float, ty: float, tz: float,
+                  tr: Transition | None) -> SupervisorOutput:
+        """Step 4: the target of this tick's mode (follow, predict, stay, withdraw) and the output."""
         mode = self._mode
-        horizon = (t_ns - self._t_cmd_ns) * 1e-9 if have_cmd else _INF
+        horizon = (t_ns - self._t_cmd_ns) * 1e-9 if self._have_cmd else _INF
         if mode == _FOLLOW:
             x, y, z = self._x, self._y, self._z
             dx, dy, dz = self._cx - x, self._cy - y, self._cz - z
@@ -757,97 +607,6 @@ class Supervisor:
         buf[1] = py
         buf[2] = pz
         return self._out
-
-    # -- faults (rare paths) -------------------------------------------------------------------
-
-    def _detail(
-        self,
-        stop_cause: str | None,
-        too_deep: bool,
-        tip_mm: np.ndarray,
-        depth_mm: float,
-        force_N: np.ndarray,
-        joints_ok: bool,
-    ) -> str:
-        p = self.params
-        parts = []
-        if stop_cause == "estop":
-            parts.append("ESTOP")
-        if not joints_ok:
-            parts.append("a joint outside its limits")
-        f = float(np.linalg.norm(force_N))
-        if not f <= p.force_limit_N:
-            parts.append(f"|force| {f:.2f} N > force_limit_N {p.force_limit_N}")
-        t = [float(v) for v in tip_mm]
-        if not all(lo <= v <= hi for lo, v, hi in zip(self._lo, t, self._hi, strict=True)):
-            parts.append(f"tip ({t[0]:.2f}, {t[1]:.2f}, {t[2]:.2f}) mm outside the workspace box")
-        if too_deep:
-            parts.append(
-                f"depth {depth_mm:.3f} mm > depth_limit_mm {p.depth_limit_mm} + depth_margin_mm {p.depth_margin_mm}"
-            )
-        return "; ".join(parts)
-
-    def _enter_stop(self, t_ns: int, reason: str, detail: str, tx: float, ty: float, tz: float) -> Transition:
-        tr = self._go(t_ns, _FAULT, reason, detail)
-        self._x, self._y, self._z = tx, ty, tz
-        self._mode = _STAY
-        self._stopped = True
-        self._rearm_prev = True
-        return tr
-
-    def _enter_fault(
-        self, t_ns: int, stop_cause: str | None, too_deep: bool, tip_mm: np.ndarray, depth_mm: float,
-        force_N: np.ndarray, joints_ok: bool,
-    ) -> Transition:  # fmt: skip
-        detail = self._detail(stop_cause, too_deep, tip_mm, depth_mm, force_N, joints_ok)
-        if stop_cause is not None:
-            tx, ty, tz = tip_mm.tolist()
-            return self._enter_stop(t_ns, stop_cause, detail, tx, ty, tz)
-        tr = self._go(t_ns, _FAULT, "depth limit", detail)
-        self._stopped = False
-        self._rearm_prev = True
-        if not (self._mode == _WITHDRAW and self._goal_mm <= self._wall):
-            self._mode = _WITHDRAW
-            self._goal_mm = self._wall
-        return tr
-
-    def _fault_tick(
-        self, t_ns: int, edge: bool, stop_cause: str | None, too_deep: bool, tip_mm: np.ndarray,
-        depth_mm: float, force_N: np.ndarray, joints_ok: bool,
-    ) -> Transition | None:  # fmt: skip
-        tr = None
-        if stop_cause is not None and not self._stopped:
-            detail = self._detail(stop_cause, too_deep, tip_mm, depth_mm, force_N, joints_ok)
-            tx, ty, tz = tip_mm.tolist()
-            tr = self._enter_stop(t_ns, stop_cause, detail, tx, ty, tz)
-        elif too_deep and not self._stopped and self._mode != _WITHDRAW:
-            detail = self._detail(stop_cause, too_deep, tip_mm, depth_mm, force_N, joints_ok)
-            tr = self._go(t_ns, _FAULT, "depth limit", detail)
-            self._mode = _WITHDRAW
-            self._goal_mm = self._wall
-        if not edge:
-            return tr
-        p = self.params
-        refusal, detail = None, ""
-        if stop_cause is not None or not depth_mm <= p.depth_limit_mm:
-            refusal = stop_cause if stop_cause is not None else "depth limit"
-            detail = self._detail(stop_cause, not depth_mm <= p.depth_limit_mm, tip_mm, depth_mm, force_N, joints_ok)
-        elif t_ns - self._streak_ns < self._rearm_fresh_ns:
-            refusal = "link not fresh"
-            detail = f"fresh for {(t_ns - self._streak_ns) * 1e-9:.3f} s < rearm_fresh_s {p.rearm_fresh_s}"
-        else:
-            tx, ty, tz = tip_mm.tolist()
-            d = math.sqrt((self._cx - tx) ** 2 + (self._cy - ty) ** 2 + (self._cz - tz) ** 2)
-            if d > p.rearm_tolerance_mm:
-                refusal = "command far from tip"
-                detail = f"command {d:.3f} mm from the tip > rearm_tolerance_mm {p.rearm_tolerance_mm}"
-        if refusal is not None:
-            self.rearm_refusals[refusal] += 1
-            self.last_rearm_refusal = f"{refusal}: {detail}"
-            return tr
-        self._stopped = False
-        self._mode = _FOLLOW
-        return self._go(t_ns, _FRESH, "rearm")
 
     # -- reporting -----------------------------------------------------------------------------
 
