@@ -412,13 +412,43 @@ class Teleoperator:
             ``(x_ref, y_ref, z_ref, vz_ref, roll, roll_rate)``, see :class:`TeleoperatorCommand`.
         """
         p = self.params
-        tech = p.technique
         dt = self._dt
         k = self._k
         kk = k if k < self._n_steps else self._n_steps - 1
         self._k = k + 1
         ms = self.motion_scale
-        # Perception: the felt force delayed by the haptic reaction time.
+        gx, gy, resist, sx, sy = self._perceive(k, fx, fy, fz, tip_x, tip_y, entry_x, entry_y)
+        seen_contact = t >= t_contact + p.visual_delay_s
+        seen_through = t >= t_through + p.visual_breakthrough_s
+        v = self._decide(t, resist, seen_contact, seen_through, hand_z)
+        task = self._task
+        vz = v / ms
+        task.z_ref += vz * dt
+
+        # Lateral: the hand drifts; the operator follows felt sideways forces and
+        # corrects the offset seen on the video (converted to hand millimetres).
+        heed = p.heed_gain_mm_per_s_per_N
+        vis = p.visual_gain_per_s / ms
+        self._cx += dt * (heed * gx - vis * sx)
+        self._cy += dt * (heed * gy - vis * sy)
+
+        roll, roll_rate = task.twist(t)  # the twisting technique
+        return (
+            self._cx + self._lat_x[kk],
+            self._cy + self._lat_y[kk],
+            task.z_ref + self._trem_z[kk],
+            vz,
+            roll,
+            roll_rate,
+        )
+
+    def _perceive(self, k: int, fx: float, fy: float, fz: float, tip_x: float, tip_y: float, entry_x: float,
+                  entry_y: float) -> tuple[float, float, float, float, float]:
+        """What reaches the operator at tick ``k``: the felt lateral force and resistance (delayed by the
+        haptic reaction time) and the lateral offset seen on the video (delayed by the visual latency).
+
+        Returns ``(gx, gy, resist, sx, sy)``: N, N, N, slave mm, slave mm.
+        """
         ih = k % self._ring_h
         self._hx[ih] = fx
         self._hy[ih] = fy
@@ -446,9 +476,12 @@ class Teleoperator:
             sy = self._vy[jv]
         else:
             sx = sy = 0.0
-        seen_contact = t >= t_contact + p.visual_delay_s
-        seen_through = t >= t_through + p.visual_breakthrough_s
+        return gx, gy, resist, sx, sy
 
+    def _decide(self, t: float, resist: float, seen_contact: bool, seen_through: bool, hand_z: float) -> float:
+        """The task's decisions of this tick (contact, pops, pauses, arrest); the trocar speed aimed at, mm/s."""
+        p = self.params
+        tech = p.technique
         task = self._task
         phase = task.phase
         v = 0.0  # trocar speed the operator aims at, mm/s
@@ -484,26 +517,7 @@ class Teleoperator:
                 v = 0.0
         if phase == TaskPhase.PAUSE:
             v = 0.0
-        v = task.after_arrest(t, v)
-        vz = v / ms
-        task.z_ref += vz * dt
-
-        # Lateral: the hand drifts; the operator follows felt sideways forces and
-        # corrects the offset seen on the video (converted to hand millimetres).
-        heed = p.heed_gain_mm_per_s_per_N
-        vis = p.visual_gain_per_s / ms
-        self._cx += dt * (heed * gx - vis * sx)
-        self._cy += dt * (heed * gy - vis * sy)
-
-        roll, roll_rate = task.twist(t)  # the twisting technique
-        return (
-            self._cx + self._lat_x[kk],
-            self._cy + self._lat_y[kk],
-            task.z_ref + self._trem_z[kk],
-            vz,
-            roll,
-            roll_rate,
-        )
+        return task.after_arrest(t, v)
 
     def _arrest(self, t: float, hand_z: float, cue: str) -> TaskPhase:
         """Stop where the hand is; hold."""

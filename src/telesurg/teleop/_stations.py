@@ -80,6 +80,18 @@ _IN_CAVITY = int(Status.IN_CAVITY)
 _FRESH, _PREDICTING, _FAULT = int(SafetyState.FRESH), int(SafetyState.PREDICTING), int(SafetyState.FAULT)
 
 
+def _predict3(pred: Any, t_s: float, fresh: bool, buf: NDArray[np.float64], a: float, b: float, c: float,
+              aux: NDArray[np.float64]) -> list[float]:
+    """Step a station's predictor with the received 3-vector ``(a, b, c)`` (through ``buf``), or with
+    None when nothing fresh arrived; what it returns (the received value when it accepts it)."""
+    if fresh:
+        buf[0] = a
+        buf[1] = b
+        buf[2] = c
+        return pred.step(t_s, buf, aux).tolist()  # type: ignore[no-any-return]
+    return pred.step(t_s, None, aux).tolist()  # type: ignore[no-any-return]
+
+
 def _check_predictor(name: str, p: Any) -> Any:
     if p is not None and not (callable(getattr(p, "reset", None)) and callable(getattr(p, "step", None))):
         raise ConfigError(f"{name} must follow telesurg.predict.Predictor (reset, step), found {type(p).__name__}")
@@ -269,15 +281,7 @@ class MasterStation:
         if pred is not None:
             aux = self._aux
             aux[0] = self._cmd_z - self._z_contact  # the master's own depth (NaN before contact: unchanged)
-            if fresh:
-                fb = self._fbuf
-                fb[0] = fx
-                fb[1] = fy
-                fb[2] = fz
-                f = pred.step(t_s, fb, aux)
-            else:
-                f = pred.step(t_s, None, aux)
-            fx, fy, fz = f.tolist()
+            fx, fy, fz = _predict3(pred, t_s, fresh, self._fbuf, fx, fy, fz, aux)
             self.force_predicted = not pred.accepted
         else:
             self.force_predicted = not fresh
@@ -528,15 +532,7 @@ class SlaveStation:
             aux = self._aux
             aux[0] = self._z_contact
             aux[1] = self._fz
-            if fresh:
-                pb = self._pbuf
-                pb[0] = x
-                pb[1] = y
-                pb[2] = z
-                p = pred.step(t_s, pb, aux)
-            else:
-                p = pred.step(t_s, None, aux)
-            x, y, z = p.tolist()
+            x, y, z = _predict3(pred, t_s, fresh, self._pbuf, x, y, z, aux)
             predicted = not pred.accepted
         self.command_predicted = predicted
         sup = self.supervisor
