@@ -128,14 +128,10 @@ class ExpertModel:
     * BIC counts one independent observation per ``bic_spacing_mm`` of depth
       per insertion (2 mm: ~20 per insertion, ~300 for 15):
       ``BIC = -2 (n_eff / n) log L + p log n_eff``.  This is a choice, not an
-      estimate.  On the synthetic expert data, scoring every 0.5 mm sample
-      picks K = 9-10 for force (the edge of the range); the integrated
-      autocorrelation time of the residuals (~7 mm,
-      ``bic_spacing_mm=None``) picks K = 2-3, which smooths the two
-      puncture peaks away (RMS error to the generator's true mean force
-      6 N against 2.2 N at K = 6); 2 mm, about the length of the trocar's
-      pyramidal tip and of the shortest layer, picks K = 6 for force, close
-      to the paper's K = 5.
+      estimate: 2 mm is about the length of the trocar's pyramidal tip and
+      of the shortest layer (``None`` estimates it from the residuals'
+      autocorrelation).  What the other choices pick on the synthetic data:
+      ``docs/predictors.md``.
 
     Parameters
     ----------

@@ -348,5 +348,5 @@ class KalmanPredictor(LanePredictor):
         lanes, vals, out = cls._as_lanes(specs, values, arrived)
         if vals.shape[1]:
             tc = np.ascontiguousarray(t, dtype=np.float64)
-            kk.kalman_lanes(int(m), int(nc), bool(gated), lanes, vals, tc, *kk.tick_steps(tc), out)  # type: ignore[arg-type]
+            kk.kalman_lanes(m, nc, gated, lanes, vals, tc, *kk.tick_steps(tc), out)
         return out.T

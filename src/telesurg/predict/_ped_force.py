@@ -302,9 +302,8 @@ def _puncture_boxes(punctures: np.ndarray, margin_mm: float, coverage: float) ->
     inlying training breakthroughs of the layer (those within
     :data:`_OUTLIER_SD` robust standard deviations, 1.4826 MAD, of the median),
     and never narrower than ``margin_mm`` in depth or ``3 * _MIN_FORCE_SD_N``
-    in force.  A box of the training points' own robust spread is too narrow:
-    with 8 breakthroughs per layer it left out a training breakthrough of its
-    own layer and the held-out insertion's.
+    in force.  (A box of the training points' own spread is too narrow for a
+    new breakthrough: ``docs/predictors.md``.)
     """
     from scipy.stats import t as student_t
 

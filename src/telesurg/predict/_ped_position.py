@@ -55,18 +55,15 @@ class PEDPositionPredictor(Predictor):
     sensed force of :data:`BREAKTHROUGH_DROP_N` within
     :data:`BREAKTHROUGH_WINDOW` ticks): elsewhere the expert's velocity is a
     population mean, a worse guess of where this operator's hand is going
-    than the operator's own recent velocity (measured against the undamped
-    filter: with the term always on, 10-11 % higher RMS than the gated
-    filter in 200 ms bursts and 500 ms outages on expert trajectories, and
-    up to several times higher on a novice's).  And it acts only while this operator has lately moved like
-    the experts: the mean of ``v_m - v_e`` over the last ~0.2 s
-    (:data:`CONSISTENCY_WINDOW_S`) within :data:`CONSISTENCY_SD` predictive
-    standard deviation.  That is a guard against gross mismatch only: the
-    experts' velocity spread near a breakthrough is wide.  What kept the expert term from hurting the novice
-    trajectories of Experiment 1 is the last condition: never beyond the
-    depths the experts reached (``depth_range_mm_``), where the GMR would
-    extrapolate (a novice through the wall at 50 mm with no force is not
-    plunging as an expert at 35 mm would).  Without the force
+    than the operator's own recent velocity.  It acts only while this
+    operator has lately moved like the experts (:attr:`consistent`: the mean
+    of ``v_m - v_e`` over the last ~0.2 s, :data:`CONSISTENCY_WINDOW_S`,
+    within :data:`CONSISTENCY_SD` predictive standard deviation), a guard
+    against gross mismatch only, since the experts' velocity spread near a
+    breakthrough is wide.  And never beyond the depths the experts reached
+    (``depth_range_mm_``), where the GMR would extrapolate (a novice through
+    the wall at 50 mm with no force is not plunging as an expert at 35 mm
+    would).  Why each condition is there, with the measurements: ``docs/predictors.md``.  Without the force
     (``aux`` of length 1) the depth-only ``velocity`` GMR is used.  The
     lateral fields are the filter's: the deviation model describes the
     expert's spread about the mean trajectory, not where this operator is

@@ -209,8 +209,8 @@ def _run_lanes(
             if key is None:
                 a = None if aux is None else aux[si]
                 a = None if a is None else _check_aux(np.asarray(a, dtype=np.float64), n, "run_batch")
-                rec = p._run_compiled(recs[si], np.asarray(s.arrived, dtype=bool), t[:n], a)
-                results[pi][si] = rec if rec is not None else run_stream(p, s, t[:n], aux=a, y0=starts[si])
+                whole = p._run_compiled(recs[si], np.asarray(s.arrived, dtype=bool), t[:n], a)
+                results[pi][si] = whole if whole is not None else run_stream(p, s, t[:n], aux=a, y0=starts[si])
                 continue
             for f in range(rec.shape[1]):
                 groups[(type(p), key)].append((pi, si, f, p._lane_spec(f)))
