@@ -70,8 +70,8 @@ def test_replay_bursts_and_delay(files, capsys, monkeypatch) -> None:
     [
         (["{model}", "missing.csv", "--loss", "0.1", "--error", "0.1"], "missing.csv"),
         (["missing.json", "{stream}", "--loss", "0.1", "--error", "0.1"], "cannot read model file"),
-        (["{model}", "{stream}", "--loss", "1.5", "--error", "0.1"], "--loss must be a rate in [0, 1]"),
-        (["{model}", "{stream}", "--loss", "0.1", "--error", "-0.1"], "--error must be a rate in [0, 1]"),
+        (["{model}", "{stream}", "--loss", "1.5", "--error", "0.1"], "--loss must be a probability in [0, 1]"),
+        (["{model}", "{stream}", "--loss", "0.1", "--error", "-0.1"], "--error must be a probability in [0, 1]"),
         (["{model}", "{stream}", "--loss", "0.1", "--error", "0.1", "--mode", "gamma"], "--mode must be"),
         (["{model}", "{stream}", "--loss", "0.1", "--error", "0.1", "--burst-ms", "-5"], "--burst-ms"),
         (["{tampered}", "{stream}", "--loss", "0.1", "--error", "0.1"], "checksum mismatch"),

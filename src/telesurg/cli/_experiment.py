@@ -92,6 +92,42 @@ def _pick(quick: bool, smoke: bool, full: Any, quick_cfg: Callable[[], Any], smo
     return smoke_cfg() if smoke else quick_cfg() if quick else full
 
 
+def _save(out: Path, name: str, title: str, full: dict[str, Any], make_section: Callable[[], Any]) -> dict[str, Any]:
+    """Write ``<name>.json``, then the section's figures and ``<name>_report.html`` into ``out``; the files written."""
+    from telesurg.report import write_html
+
+    _write_json(out / f"{name}.json", full)
+    section = make_section()
+    report = write_html(out / f"{name}_report.html", title, [section])
+    return {"json": str(out / f"{name}.json"), "report": str(report),
+            "figures": [str(out / f) for f, _ in section.figures]}
+
+
+def _run_sweep(
+    name: str, title: str, run: Callable[..., Any], make_section: Callable[[Any, Path], Any], cfg: Any,
+    seeds: int | None, seed: int, demos: Path | None, model: Path | None, out: Path, workers: int | None,
+    dask: str | None, as_json: bool,
+) -> dict[str, Any]:
+    """What ``transmission`` and ``delay`` share: run ``cfg``, save the JSON and the report; the printed summary."""
+    from dataclasses import replace
+
+    if seeds is not None:
+        cfg = replace(cfg, seeds=seeds)
+    ds, m = _inputs(demos, model)
+    ex = _executor(workers, dask)
+    t0 = time.perf_counter()
+    with _progress(name, as_json) as cb:
+        result = run(cfg, seed, demos=ds, model=m, executor=ex, progress=cb)
+    result.seconds["total"] = time.perf_counter() - t0
+    out.mkdir(parents=True, exist_ok=True)
+    full = result.to_dict(raw=True)
+    files = _save(out, name, title, full, lambda: make_section(result, out))
+    summary = {k: v for k, v in full.items() if k != "raw"}
+    summary["files"] = files
+    summary["executor"] = repr(ex)
+    return summary
+
+
 # ------------------------------------------------------------------ transmission
 @experiment_app.command()
 def transmission(
@@ -107,30 +143,12 @@ def transmission(
     as_json: JsonOpt = False,
 ) -> None:
     """Experiment 1 (Fig. 7): transmission errors and packet loss, PED against every baseline."""
-    from dataclasses import replace
-
     from telesurg.experiments import TransmissionConfig, run_transmission
-    from telesurg.report import transmission_section, write_html
+    from telesurg.report import transmission_section
 
     cfg = _pick(quick, smoke, TransmissionConfig(), TransmissionConfig.quick, TransmissionConfig.smoke)
-    if seeds is not None:
-        cfg = replace(cfg, seeds=seeds)
-    ds, m = _inputs(demos, model)
-    ex = _executor(workers, dask)
-    t0 = time.perf_counter()
-    with _progress("transmission", as_json) as cb:
-        result = run_transmission(cfg, seed, demos=ds, model=m, executor=ex, progress=cb)
-    result.seconds["total"] = time.perf_counter() - t0
-    out.mkdir(parents=True, exist_ok=True)
-    full = result.to_dict(raw=True)
-    _write_json(out / "transmission.json", full)
-    section = transmission_section(result, out)
-    report = write_html(out / "transmission_report.html", "telesurg: transmission experiment", [section])
-    files = {"json": str(out / "transmission.json"), "report": str(report),
-             "figures": [str(out / f) for f, _ in section.figures]}
-    summary = {k: v for k, v in full.items() if k != "raw"}
-    summary["files"] = files
-    summary["executor"] = repr(ex)
+    summary = _run_sweep("transmission", "telesurg: transmission experiment", run_transmission, transmission_section,
+                         cfg, seeds, seed, demos, model, out, workers, dask, as_json)
     emit(summary, as_json, lambda: _print_transmission(summary))
 
 
@@ -185,32 +203,15 @@ def delay(
     as_json: JsonOpt = False,
 ) -> None:
     """Beyond the paper: one-way delay {0, 20, 50, 100, 200} ms with jitter at 10% loss."""
-    from dataclasses import replace
-
     from telesurg.experiments import DelayConfig, run_delay
-    from telesurg.report import delay_section, write_html
+    from telesurg.report import delay_section
 
     def quick_cfg() -> DelayConfig:
         return DelayConfig(seeds=4, n_demos=6, kmax=6, operators=("expert",))
 
     cfg = _pick(quick, smoke, DelayConfig(), quick_cfg, DelayConfig.smoke)
-    if seeds is not None:
-        cfg = replace(cfg, seeds=seeds)
-    ds, m = _inputs(demos, model)
-    ex = _executor(workers, dask)
-    t0 = time.perf_counter()
-    with _progress("delay", as_json) as cb:
-        result = run_delay(cfg, seed, demos=ds, model=m, executor=ex, progress=cb)
-    result.seconds["total"] = time.perf_counter() - t0
-    out.mkdir(parents=True, exist_ok=True)
-    full = result.to_dict(raw=True)
-    _write_json(out / "delay.json", full)
-    section = delay_section(result, out)
-    report = write_html(out / "delay_report.html", "telesurg: delay sweep", [section])
-    summary = {k: v for k, v in full.items() if k != "raw"}
-    summary["files"] = {"json": str(out / "delay.json"), "report": str(report),
-                        "figures": [str(out / f) for f, _ in section.figures]}
-    summary["executor"] = repr(ex)
+    summary = _run_sweep("delay", "telesurg: delay sweep", run_delay, delay_section, cfg, seeds, seed, demos, model,
+                         out, workers, dask, as_json)
 
     def human() -> None:
         from rich.table import Table
@@ -243,14 +244,11 @@ def replay(
     """Send a recording through the impaired channel both ways; print each method's RMS error."""
     from telesurg.data import read_csv
     from telesurg.experiments import replay as run_replay
+    from telesurg.experiments import replay_cell
     from telesurg.model import ExpertModel
 
-    # validate the cheap arguments before reading anything
-    for name, v in (("loss", loss), ("error", error)):
-        if not 0.0 <= v <= 1.0:
-            raise ConfigError(f"--{name} must be a rate in [0, 1], got {v!r}")
-    if seed < 0:
-        raise ConfigError(f"--seed must be a non-negative integer, got {seed!r}")
+    # check the arguments before reading anything
+    replay_cell(loss=loss, error=error, mode=mode, burst_ms=burst_ms, delay_ms=delay_ms, seed=seed)
     m = ExpertModel.load(str(model))
     ds = read_csv(stream)
     res = run_replay(m, ds, loss=loss, error=error, mode=mode, burst_ms=burst_ms, delay_ms=delay_ms, seed=seed)

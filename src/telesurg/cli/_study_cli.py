@@ -15,7 +15,7 @@ import typer
 from rich.console import Console
 
 from telesurg.cli._common import emit, err_console
-from telesurg.cli._experiment import _executor, _progress, _write_json, experiment_app
+from telesurg.cli._experiment import _executor, _progress, _save, experiment_app
 from telesurg.errors import ConfigError
 
 __all__ = ["assistance", "register"]
@@ -41,7 +41,7 @@ def assistance(
 ) -> None:
     """Experiment 2 (section 3.2): novices with no haptic feedback (NA), force reflection (HA) or PEDA."""
     from telesurg.experiments import AssistanceConfig, run_assistance
-    from telesurg.report import assistance_section, write_html
+    from telesurg.report import assistance_section
 
     if demos is not None and model is not None:
         raise ConfigError("give at most one of --demos and --model")
@@ -64,11 +64,8 @@ def assistance(
     result.seconds["total"] = time.perf_counter() - t0
     out.mkdir(parents=True, exist_ok=True)
     full = result.to_dict()
-    _write_json(out / "assistance.json", full)
-    section = assistance_section(result, out)
-    report = write_html(out / "assistance_report.html", "telesurg: haptic assistance experiment", [section])
-    full["files"] = {"json": str(out / "assistance.json"), "report": str(report),
-                     "figures": [str(out / f) for f, _ in section.figures]}
+    full["files"] = _save(out, "assistance", "telesurg: haptic assistance experiment", full,
+                          lambda: assistance_section(result, out))
     emit(full, as_json, lambda: _print(result, full))
 
 

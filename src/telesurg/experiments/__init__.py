@@ -4,7 +4,8 @@
   :class:`TransmissionConfig`, :func:`run_transmission` → :class:`TransmissionResult`.
 * Beyond the paper, one-way delay with jitter: :class:`DelayConfig`,
   :func:`run_delay` → :class:`DelayResult`.
-* A user's recording through one impaired channel: :func:`replay`.
+* A user's recording through one impaired channel: :func:`replay` (its
+  channel: :func:`replay_cell`).
 * Experiment 2 (section 3.2, Tables 1-2, Fig. 8), the simulated novice study
   of haptic assistance: :class:`AssistanceConfig`, :func:`run_assistance` →
   :class:`AssistanceResult`; its exact test: :func:`kruskal_wallis_exact`.
@@ -31,7 +32,7 @@ from telesurg.experiments._exec import DaskExecutor, Executor, ProcessExecutor, 
 from telesurg.experiments._novice_study import AssistanceConfig, StudyPlan, plan_study
 from telesurg.experiments._novice_study import run as run_assistance
 from telesurg.experiments._predictors import PREDICTORS, REFERENCE
-from telesurg.experiments._replay import REPLAY_PARAMS, replay
+from telesurg.experiments._replay import REPLAY_PARAMS, replay, replay_cell
 from telesurg.experiments._stats import (
     KruskalWallisResult,
     MeanCI,
@@ -40,7 +41,7 @@ from telesurg.experiments._stats import (
     mean_ci,
     paired_difference,
 )
-from telesurg.experiments._streams import STREAM_KINDS, Breakthrough, Stream, streams_from_demo
+from telesurg.experiments._streams import STREAM_KINDS, STREAM_UNITS, Breakthrough, Stream, streams_from_demo
 from telesurg.experiments._study_result import AssistanceResult
 from telesurg.experiments._transmission import PAPER_AVERAGE_CASE, TransmissionConfig, TransmissionResult
 from telesurg.experiments._transmission import run as run_transmission
@@ -58,6 +59,7 @@ __all__ = [
     "REFERENCE",
     "REPLAY_PARAMS",
     "STREAM_KINDS",
+    "STREAM_UNITS",
     "Breakthrough",
     "Cell",
     "DaskExecutor",
@@ -75,6 +77,7 @@ __all__ = [
     "mean_ci",
     "paired_difference",
     "replay",
+    "replay_cell",
     "run_delay",
     "run_transmission",
     "streams_from_demo",

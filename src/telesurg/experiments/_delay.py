@@ -19,7 +19,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Mapping
-from dataclasses import asdict, dataclass, field, fields, replace
+from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
@@ -28,11 +28,11 @@ from telesurg.data import DemoSet
 from telesurg.errors import ConfigError
 from telesurg.experiments._cell import Cell
 from telesurg.experiments._exec import Executor
-from telesurg.experiments._predictors import PREDICTORS, REFERENCE
+from telesurg.experiments._predictors import PREDICTORS
 from telesurg.experiments._protocol import OPERATORS, Protocol
-from telesurg.experiments._results import RawScores, run_record, run_record_from_dict, summarise_cell
+from telesurg.experiments._results import RawScores, SweepResultMixin, run_record, run_record_from_dict
 from telesurg.experiments._streams import STREAM_KINDS
-from telesurg.experiments._sweep import ProgressFn, base_seed_from, code_fingerprint, sweep
+from telesurg.experiments._sweep import ProgressFn, config_from_dict, config_to_dict, run_sweep, tuples_from_lists
 from telesurg.model import ExpertModel
 
 __all__ = ["DelayConfig", "DelayResult", "run"]
@@ -69,10 +69,7 @@ class DelayConfig:
     delay_cap_s: float = 0.5
 
     def __post_init__(self) -> None:
-        for name in ("delays_ms", "predictors", "streams", "operators"):
-            v = getattr(self, name)
-            if isinstance(v, list):
-                object.__setattr__(self, name, tuple(v))
+        tuples_from_lists(self, ("delays_ms", "predictors", "streams", "operators"))
         d = self.delays_ms
         if not d or any(isinstance(x, bool) or not isinstance(x, int | float) or not (math.isfinite(x) and x >= 0)
                         for x in d):
@@ -104,19 +101,17 @@ class DelayConfig:
                      for d in self.delays_ms)
 
     def to_dict(self) -> dict[str, Any]:
-        return {k: list(v) if isinstance(v, tuple) else v for k, v in asdict(self).items()}
+        """The settings as JSON-ready values (tuples as lists)."""
+        return config_to_dict(self)
 
     @classmethod
     def from_dict(cls, d: Mapping[str, Any]) -> DelayConfig:
-        unknown = set(d) - {f.name for f in fields(cls)}
-        if unknown:
-            raise ConfigError(f"DelayConfig: unknown keys {sorted(unknown)}")
-        kwargs: dict[str, Any] = {k: tuple(v) if isinstance(v, list) else v for k, v in d.items()}
-        return cls(**kwargs)
+        """Settings saved with :meth:`to_dict` (an unknown key is an error)."""
+        return config_from_dict(cls, d)
 
 
 @dataclass(frozen=True, eq=False)
-class DelayResult:
+class DelayResult(SweepResultMixin):
     """Outcome of :func:`run` (attributes as for :class:`~telesurg.experiments.TransmissionResult`)."""
 
     config: DelayConfig
@@ -128,21 +123,10 @@ class DelayResult:
     seconds: dict[str, float] = field(default_factory=dict)
     source: dict[str, Any] = field(default_factory=dict)
 
-    @property
-    def predictors(self) -> tuple[str, ...]:
-        return self.config.predictors
-
-    def summary(self, operator: str = "expert") -> list[dict[str, Any]]:
-        if operator not in self.raw:
-            return []
-        return [summarise_cell(cell, c, self.raw[operator], self.predictors)
-                for c, cell in enumerate(self.config.cells(operator))]
-
     def to_dict(self, *, raw: bool = True) -> dict[str, Any]:
         """``{"cells": [{"delay_ms", "jitter", "position_rms_mm": {...}, ...}], "novice": {...}, ...}``."""
         out: dict[str, Any] = {
-            "experiment": "delay", "config": self.config.to_dict(), "base_seed": self.base_seed,
-            "n_seeds": self.n_seeds, "predictors": list(self.predictors), "reference": REFERENCE,
+            **self._json_head("delay"),
             "scored_against": "current truth (the value being sent at the receive tick)",
             "cells": self.summary("expert"),
         }
@@ -168,15 +152,7 @@ def run(
     """Run the delay sweep (arguments as for :func:`telesurg.experiments.run_transmission`)."""
     if not isinstance(config, DelayConfig):
         raise ConfigError(f"config must be a DelayConfig, got {type(config).__name__}")
-    base = base_seed_from(rng)
-    n_seeds = config.seeds if demos is None else min(config.seeds, len(demos))
-    cfg = config if n_seeds == config.seeds else replace(config, seeds=n_seeds)
-    out = sweep(cfg.protocol(base), {op: cfg.cells(op) for op in cfg.operators}, n_seeds, demos=demos, model=model,
-                executor=executor, progress=progress)
-    source = {
-        "demos": "synthetic" if demos is None else {"path": demos.source, "sha256": demos.sha256, "n": len(demos)},
-        "model": "fitted per seed (leave-one-out)" if model is None else dict(model.source_),
-        "predict_sources_sha256": code_fingerprint(),
-    }
-    return DelayResult(config=cfg, base_seed=base, n_seeds=n_seeds, raw=out.raw, tuned=out.tuned,
-                       leakage=out.leakage, seconds=out.seconds, source=source)
+    sw = run_sweep(config, rng, demos=demos, model=model, executor=executor, progress=progress)
+    out = sw.output
+    return DelayResult(config=sw.config, base_seed=sw.base_seed, n_seeds=out.n_seeds, raw=out.raw, tuned=out.tuned,
+                       leakage=out.leakage, seconds=out.seconds, source=sw.source)

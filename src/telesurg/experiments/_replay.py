@@ -10,7 +10,8 @@ demonstrations -- since a replay has no training data of its own; PED uses
 the given model.
 
 Randomness: stream ``kind`` of demonstration ``i`` is impaired with
-``SeedSequence(seed, spawn_key=(i, kind_index))``.
+``SeedSequence(seed, spawn_key=(i, kind_index))``
+(:func:`~telesurg.experiments._protocol.stream_rng`).
 """
 
 from __future__ import annotations
@@ -20,15 +21,17 @@ from typing import Any
 
 import numpy as np
 
+from telesurg._validation import choice, integer, non_negative, positive, probability
 from telesurg.data import DemoSet
 from telesurg.errors import ConfigError
 from telesurg.experiments._cell import Cell, with_handshake
 from telesurg.experiments._predictors import PREDICTORS, build_predictor
+from telesurg.experiments._protocol import stream_rng
 from telesurg.experiments._streams import STREAM_KINDS, streams_from_demo
 from telesurg.model import ExpertModel
 from telesurg.predict import run_stream
 
-__all__ = ["REPLAY_PARAMS", "replay"]
+__all__ = ["REPLAY_PARAMS", "replay", "replay_cell"]
 
 #: Baseline settings per stream kind and corruption mode (see the module notes).
 REPLAY_PARAMS: dict[str, dict[str, dict[str, dict[str, Any]]]] = {
@@ -56,13 +59,45 @@ REPLAY_PARAMS: dict[str, dict[str, dict[str, dict[str, Any]]]] = {
     },
 }
 
-_UNITS = {"position": "mm", "force": "N"}
 
 
-def _rate(name: str, value: float) -> float:
-    if isinstance(value, bool) or not isinstance(value, int | float) or not (0.0 <= value <= 1.0):
-        raise ConfigError(f"--{name} must be a rate in [0, 1], got {value!r}")
-    return float(value)
+def replay_cell(
+    *,
+    loss: float,
+    error: float,
+    mode: str = "bitflip",
+    burst_ms: float | None = None,
+    delay_ms: float = 0.0,
+    jitter: float = 0.1,
+    seed: int = 0,
+) -> Cell:
+    """The channel a replay with these arguments runs, after checking them (arguments as for :func:`replay`).
+
+    The command line calls it before it reads any file.  The messages name
+    the command line's options (``--loss``, ``--burst-ms``, ...).
+
+    Returns
+    -------
+    Cell
+        Mode ``"none"`` when ``error`` is 0; loss model ``"ge<burst_ms>"``
+        with a burst, else ``"bernoulli"``; jitter only with a delay.
+
+    Raises
+    ------
+    ConfigError
+        On a rate outside [0, 1], a bad mode, burst, delay or seed.
+    """
+    loss_r, error_r = probability("", "--loss", loss), probability("", "--error", error)
+    choice("", "--mode", mode, ("bitflip", "noise"))
+    if burst_ms is not None:
+        positive("", "--burst-ms", burst_ms)
+        if loss_r >= 1.0:
+            raise ConfigError("--burst-ms needs --loss < 1 (a bursty channel that loses everything has no bursts)")
+    non_negative("", "--delay-ms", delay_ms)
+    integer("", "--seed", seed, 0)
+    eff_mode = mode if error_r > 0 else "none"
+    lm = "bernoulli" if burst_ms is None else f"ge{burst_ms:g}"
+    return Cell(error_r, loss_r, eff_mode, lm, delay_ms=float(delay_ms), jitter=jitter if delay_ms > 0 else 0.0)
 
 
 def replay(
@@ -108,20 +143,9 @@ def replay(
     DataError
         On a demonstration without skin contact.
     """
-    loss_r, error_r = _rate("loss", loss), _rate("error", error)
-    if mode not in ("bitflip", "noise"):
-        raise ConfigError(f"--mode must be 'bitflip' or 'noise', got {mode!r}")
-    if burst_ms is not None and not (math.isfinite(burst_ms) and burst_ms > 0):
-        raise ConfigError(f"--burst-ms must be > 0, got {burst_ms!r}")
-    if burst_ms is not None and loss_r >= 1.0:
-        raise ConfigError("--burst-ms needs --loss < 1 (a bursty channel that loses everything has no bursts)")
-    if not (math.isfinite(delay_ms) and delay_ms >= 0):
-        raise ConfigError(f"--delay-ms must be >= 0, got {delay_ms!r}")
-    if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
-        raise ConfigError(f"--seed must be a non-negative integer, got {seed!r}")
-    eff_mode = mode if error_r > 0 else "none"
-    lm = "bernoulli" if burst_ms is None else f"ge{burst_ms:g}"
-    cell = Cell(error_r, loss_r, eff_mode, lm, delay_ms=float(delay_ms), jitter=jitter if delay_ms > 0 else 0.0)
+    cell = replay_cell(loss=loss, error=error, mode=mode, burst_ms=burst_ms, delay_ms=delay_ms, jitter=jitter,
+                       seed=seed)
+    eff_mode = cell.mode
     from telesurg.channel import impair
 
     sq = {k: dict.fromkeys(PREDICTORS, 0.0) for k in STREAM_KINDS}
@@ -135,7 +159,7 @@ def replay(
             s = streams[kind]
             config = cell.channel(kind, 0.0, s.period_s)
             channels[kind] = config.to_dict()
-            rng = np.random.Generator(np.random.PCG64(np.random.SeedSequence(seed, spawn_key=(i, ki))))
+            rng = stream_rng(seed, i, ki)
             imp = with_handshake(impair(s.truth, config, rng), s.truth)
             st = imp.stats
             counts[kind]["sent"] += st.sent

@@ -19,12 +19,10 @@ from telesurg.experiments._cell import Cell
 from telesurg.experiments._predictors import REFERENCE
 from telesurg.experiments._run_cells import CellsOutput
 from telesurg.experiments._stats import mean_ci, paired_difference
+from telesurg.experiments._streams import STREAM_UNITS
 
-__all__ = ["RawScores", "UNITS", "collect", "run_record", "run_record_from_dict", "summarise_cell",
-           "tuned_from_summary", "tuned_summary"]
-
-#: Units of each stream's scores, as they appear in JSON keys.
-UNITS = {"position": "mm", "force": "N"}
+__all__ = ["RawScores", "SweepResultMixin", "collect", "run_record", "run_record_from_dict",
+           "summarise_cell", "tuned_from_summary", "tuned_summary"]
 
 
 @dataclass(frozen=True, eq=False)
@@ -134,7 +132,7 @@ def summarise_cell(
     out: dict[str, Any] = cell.to_dict()
     realised: dict[str, Any] = {}
     for kind, scores in raw.items():
-        u = UNITS[kind]
+        u = STREAM_UNITS[kind]
         r = scores.rms[:, c, :]
         pr = scores.puncture_rms[:, c, :]
         out[f"{kind}_rms_{u}"] = {p: _mean(r[:, j]) for j, p in enumerate(predictors)}
@@ -224,3 +222,30 @@ def run_record_from_dict(d: Mapping[str, Any], experiment: str) -> dict[str, Any
         "tuned": tuned_from_summary(d.get("tuned", {}), n_seeds), "leakage": list(d.get("leakage", [])),
         "seconds": dict(d.get("seconds", {})), "source": dict(d.get("source", {})),
     }
+
+
+class SweepResultMixin:
+    """What every sweep result (a dataclass with ``config``, ``base_seed``, ``n_seeds`` and ``raw``) shares."""
+
+    config: Any
+    base_seed: int
+    n_seeds: int
+    raw: dict[str, dict[str, RawScores]]
+
+    @property
+    def predictors(self) -> tuple[str, ...]:
+        """The predictors scored, in table order."""
+        predictors: tuple[str, ...] = self.config.predictors
+        return predictors
+
+    def summary(self, operator: str = "expert") -> list[dict[str, Any]]:
+        """The cell table of one operator (``[]`` if it was not streamed); see DESIGN.md's result JSON."""
+        if operator not in self.raw:
+            return []
+        return [summarise_cell(cell, c, self.raw[operator], self.predictors)
+                for c, cell in enumerate(self.config.cells(operator))]
+
+    def _json_head(self, experiment: str) -> dict[str, Any]:
+        """The first keys of the result's JSON: experiment, config, seeds, predictors and the reference."""
+        return {"experiment": experiment, "config": self.config.to_dict(), "base_seed": self.base_seed,
+                "n_seeds": self.n_seeds, "predictors": list(self.predictors), "reference": REFERENCE}

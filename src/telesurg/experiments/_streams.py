@@ -41,10 +41,13 @@ from telesurg.align._depth import CONTACT_HOLD_SAMPLES, DEFAULT_CONTACT_FORCE_N
 from telesurg.data import Demonstration
 from telesurg.errors import DataError
 
-__all__ = ["APPROACH_S", "STREAM_KINDS", "Breakthrough", "Stream", "demo_fingerprint", "streams_from_demo"]
+__all__ = ["APPROACH_S", "STREAM_KINDS", "STREAM_UNITS", "Breakthrough", "Stream", "demo_fingerprint",
+           "streams_from_demo"]
 
 #: The two tele-operation streams.
 STREAM_KINDS: tuple[str, str] = ("position", "force")
+#: Units of each stream's values and scores, as they appear in JSON keys (``position_rms_mm``).
+STREAM_UNITS: dict[str, str] = {"position": "mm", "force": "N"}
 #: Free approach kept before skin contact, seconds.
 APPROACH_S = 0.1
 

@@ -11,11 +11,13 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable, Mapping
-from dataclasses import dataclass
-from typing import Any
+from dataclasses import asdict, dataclass, fields, replace
+from typing import Any, ClassVar, Generic, TypeVar
+from typing import Protocol as TypingProtocol
 
 import numpy as np
 
+from telesurg._validation import check_mapping
 from telesurg.data import DemoSet
 from telesurg.errors import ConfigError
 from telesurg.experiments._cell import Cell
@@ -26,10 +28,66 @@ from telesurg.experiments._results import RawScores, collect
 from telesurg.experiments._run_cells import CellsTask, run_cells
 from telesurg.model import ExpertModel, model_to_dict
 
-__all__ = ["SweepOutput", "base_seed_from", "code_fingerprint", "sweep"]
+__all__ = [
+    "SweepConfig",
+    "SweepOutput",
+    "SweepRun",
+    "base_seed_from",
+    "code_fingerprint",
+    "config_from_dict",
+    "config_to_dict",
+    "run_sweep",
+    "sweep",
+    "tuples_from_lists",
+]
 
 #: ``progress(done, total)`` after each finished task.
 ProgressFn = Callable[[int, int], None]
+
+
+class SweepConfig(TypingProtocol):
+    """What an experiment's configuration gives a sweep (``TransmissionConfig``, ``DelayConfig``)."""
+
+    __dataclass_fields__: ClassVar[dict[str, Any]]
+
+    @property
+    def seeds(self) -> int: ...
+
+    @property
+    def operators(self) -> tuple[str, ...]: ...
+
+    def protocol(self, base_seed: int) -> Protocol: ...
+
+    def cells(self, operator: str = "expert") -> tuple[Cell, ...]: ...
+
+
+C = TypeVar("C", bound=SweepConfig)
+
+
+def tuples_from_lists(config: Any, names: tuple[str, ...]) -> None:
+    """Turn the list-valued fields ``names`` of a frozen dataclass into tuples, in place (in ``__post_init__``)."""
+    for name in names:
+        v = getattr(config, name)
+        if isinstance(v, list):
+            object.__setattr__(config, name, tuple(v))
+
+
+def config_to_dict(config: Any) -> dict[str, Any]:
+    """A configuration dataclass as JSON-ready values (tuples as lists)."""
+    return {k: list(v) if isinstance(v, tuple) else v for k, v in asdict(config).items()}
+
+
+def config_from_dict(cls: type[C], d: Mapping[str, Any]) -> C:
+    """Rebuild a configuration saved with :func:`config_to_dict` (lists back to tuples).
+
+    Raises
+    ------
+    ConfigError
+        On a key that is not a field of ``cls``, or a value the configuration refuses.
+    """
+    check_mapping(cls.__name__, d, {f.name for f in fields(cls)})
+    kwargs: dict[str, Any] = {k: tuple(v) if isinstance(v, list) else v for k, v in d.items()}
+    return cls(**kwargs)
 
 
 @dataclass(frozen=True)
@@ -116,3 +174,50 @@ def sweep(
         n_seeds=n_seeds, raw=raw, tuned=[p.tuned for p in prepared], leakage=[p.leakage for p in prepared],
         drop_threshold_N=[p.drop_threshold_N for p in prepared], seconds=seconds,
     )
+
+
+@dataclass(frozen=True)
+class SweepRun(Generic[C]):
+    """A configuration's sweep, as :func:`run_sweep` hands it to the experiment's result.
+
+    Attributes
+    ----------
+    config : TransmissionConfig or DelayConfig
+        The configuration run (``seeds`` capped at the number of user demonstrations).
+    base_seed : int
+    output : SweepOutput
+    source : dict
+        Where the demonstrations and the model came from, and the predictor sources' fingerprint.
+    """
+
+    config: C
+    base_seed: int
+    output: SweepOutput
+    source: dict[str, Any]
+
+
+def run_sweep(
+    config: C,
+    rng: np.random.Generator | int,
+    *,
+    demos: DemoSet | None = None,
+    model: ExpertModel | None = None,
+    executor: Executor | None = None,
+    progress: ProgressFn | None = None,
+) -> SweepRun[C]:
+    """Sweep ``config``'s grid for every operator over its seeds (arguments as for ``run_transmission``).
+
+    With ``demos`` there are at most ``len(demos)`` seeds (each holds out a
+    different demonstration).
+    """
+    base = base_seed_from(rng)
+    n_seeds = config.seeds if demos is None else min(config.seeds, len(demos))
+    cfg = config if n_seeds == config.seeds else replace(config, seeds=n_seeds)
+    out = sweep(cfg.protocol(base), {op: cfg.cells(op) for op in cfg.operators}, n_seeds, demos=demos, model=model,
+                executor=executor, progress=progress)
+    source = {
+        "demos": "synthetic" if demos is None else {"path": demos.source, "sha256": demos.sha256, "n": len(demos)},
+        "model": "fitted per seed (leave-one-out)" if model is None else dict(model.source_),
+        "predict_sources_sha256": code_fingerprint(),
+    }
+    return SweepRun(cfg, base, out, source)

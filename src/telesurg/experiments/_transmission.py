@@ -22,7 +22,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Mapping
-from dataclasses import asdict, dataclass, field, fields, replace
+from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
@@ -34,9 +34,9 @@ from telesurg.experiments._exec import Executor
 from telesurg.experiments._loss_models import parse_loss_model
 from telesurg.experiments._predictors import PAPER_EKF, PREDICTORS, REFERENCE
 from telesurg.experiments._protocol import OPERATORS, Protocol
-from telesurg.experiments._results import RawScores, run_record, run_record_from_dict, summarise_cell
+from telesurg.experiments._results import RawScores, SweepResultMixin, run_record, run_record_from_dict
 from telesurg.experiments._streams import STREAM_KINDS
-from telesurg.experiments._sweep import ProgressFn, base_seed_from, code_fingerprint, sweep
+from telesurg.experiments._sweep import ProgressFn, config_from_dict, config_to_dict, run_sweep, tuples_from_lists
 from telesurg.model import ExpertModel
 
 __all__ = ["PAPER_AVERAGE_CASE", "TransmissionConfig", "TransmissionResult", "run"]
@@ -118,10 +118,8 @@ class TransmissionConfig:
     puncture_window_s: float = 0.05
 
     def __post_init__(self) -> None:
-        for name in ("errors", "losses", "modes", "loss_models", "novice_errors", "predictors", "streams", "operators"):
-            v = getattr(self, name)
-            if isinstance(v, list):
-                object.__setattr__(self, name, tuple(v))
+        tuples_from_lists(self, ("errors", "losses", "modes", "loss_models", "novice_errors", "predictors", "streams",
+                                 "operators"))
         object.__setattr__(self, "errors", _rates("errors", self.errors))
         object.__setattr__(self, "losses", _rates("losses", self.losses))
         novice = self.novice_errors
@@ -183,20 +181,17 @@ class TransmissionConfig:
         return tuple(out)
 
     def to_dict(self) -> dict[str, Any]:
-        return {k: list(v) if isinstance(v, tuple) else v for k, v in asdict(self).items()}
+        """The settings as JSON-ready values (tuples as lists)."""
+        return config_to_dict(self)
 
     @classmethod
     def from_dict(cls, d: Mapping[str, Any]) -> TransmissionConfig:
-        known = {f.name for f in fields(cls)}
-        unknown = set(d) - known
-        if unknown:
-            raise ConfigError(f"TransmissionConfig: unknown keys {sorted(unknown)}")
-        kwargs: dict[str, Any] = {k: tuple(v) if isinstance(v, list) else v for k, v in d.items()}
-        return cls(**kwargs)
+        """Settings saved with :meth:`to_dict` (an unknown key is an error)."""
+        return config_from_dict(cls, d)
 
 
 @dataclass(frozen=True, eq=False)
-class TransmissionResult:
+class TransmissionResult(SweepResultMixin):
     """Outcome of :func:`run`: raw per-seed scores plus everything needed to summarise them.
 
     Attributes
@@ -228,19 +223,9 @@ class TransmissionResult:
     seconds: dict[str, float] = field(default_factory=dict)
     source: dict[str, Any] = field(default_factory=dict)
 
-    @property
-    def predictors(self) -> tuple[str, ...]:
-        return self.config.predictors
-
     def cells(self, operator: str = "expert") -> tuple[Cell, ...]:
+        """The grid of one operator, in table order."""
         return self.config.cells(operator)
-
-    def summary(self, operator: str = "expert") -> list[dict[str, Any]]:
-        """The cell table of one operator (see DESIGN.md's ``transmission`` JSON)."""
-        if operator not in self.raw:
-            return []
-        return [summarise_cell(cell, c, self.raw[operator], self.predictors)
-                for c, cell in enumerate(self.cells(operator))]
 
     def find(self, operator: str = "expert", **match: Any) -> list[tuple[int, Cell]]:
         """Cells of one operator whose attributes equal ``match`` (e.g. ``error=0.12, loss_model="ge50"``)."""
@@ -286,12 +271,7 @@ class TransmissionResult:
     def to_dict(self, *, raw: bool = True) -> dict[str, Any]:
         """JSON-ready result: DESIGN.md's ``transmission`` shape plus tuning, leakage and (optionally) raw scores."""
         out: dict[str, Any] = {
-            "experiment": "transmission",
-            "config": self.config.to_dict(),
-            "base_seed": self.base_seed,
-            "n_seeds": self.n_seeds,
-            "predictors": list(self.predictors),
-            "reference": REFERENCE,
+            **self._json_head("transmission"),
             "cells": self.summary("expert"),
             "average_case": self.average_case("expert"),
         }
@@ -371,18 +351,8 @@ def run(
     """
     if not isinstance(config, TransmissionConfig):
         raise ConfigError(f"config must be a TransmissionConfig, got {type(config).__name__}")
-    base = base_seed_from(rng)
-    n_seeds = config.seeds
-    if demos is not None:
-        n_seeds = min(n_seeds, len(demos))
-    cfg = config if n_seeds == config.seeds else replace(config, seeds=n_seeds)
-    out = sweep(cfg.protocol(base), {op: cfg.cells(op) for op in cfg.operators}, n_seeds, demos=demos, model=model,
-                executor=executor, progress=progress)
-    source = {
-        "demos": "synthetic" if demos is None else {"path": demos.source, "sha256": demos.sha256, "n": len(demos)},
-        "model": "fitted per seed (leave-one-out)" if model is None else dict(model.source_),
-        "predict_sources_sha256": code_fingerprint(),
-    }
-    return TransmissionResult(config=cfg, base_seed=base, n_seeds=n_seeds, raw=out.raw, tuned=out.tuned,
-                              leakage=out.leakage, drop_threshold_N=out.drop_threshold_N, seconds=out.seconds,
-                              source=source)
+    sw = run_sweep(config, rng, demos=demos, model=model, executor=executor, progress=progress)
+    out = sw.output
+    return TransmissionResult(config=sw.config, base_seed=sw.base_seed, n_seeds=out.n_seeds, raw=out.raw,
+                              tuned=out.tuned, leakage=out.leakage, drop_threshold_N=out.drop_threshold_N,
+                              seconds=out.seconds, source=sw.source)

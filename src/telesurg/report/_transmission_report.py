@@ -14,14 +14,13 @@ from typing import Any
 import numpy as np
 from matplotlib.figure import Figure
 
-from telesurg.experiments import REFERENCE, DelayResult, TransmissionResult, mean_ci
+from telesurg.experiments import REFERENCE, STREAM_UNITS, DelayResult, TransmissionResult, mean_ci
 from telesurg.report._figures import save_figure
 from telesurg.report._html import Section, Table
 
 __all__ = ["delay_figures", "delay_section", "figure_fig7", "figure_loss_models", "transmission_figures",
            "transmission_section"]
 
-_UNITS = {"position": "mm", "force": "N"}
 _LABEL = {"hold": "hold", "linear": "linear", "ekf": "EKF (paper-style)", "ekf_ca": "EKF CA",
           "ekf_gated": "gated EKF", "ped": "PED"}
 
@@ -103,7 +102,7 @@ def figure_fig7(result: TransmissionResult, kind: str, mode: str, operator: str 
         ax.set_title(_LABEL.get(p, p))
         ax.set_xlabel("transmission error")
         if k == 0:
-            ax.set_ylabel(f"RMS {kind} error ({_UNITS[kind]})")
+            ax.set_ylabel(f"RMS {kind} error ({STREAM_UNITS[kind]})")
     axes[-1].legend(fontsize=7)
     fig.suptitle(f"{kind} stream, {mode} errors, {loss_model} loss, {operator} trajectories "
                  f"({result.n_seeds} seeds, mean ± 95% CI)", fontsize=9)
@@ -134,7 +133,7 @@ def figure_loss_models(result: TransmissionResult, kind: str, operator: str = "e
         _bars(ax, list(cfg.loss_models), [_LABEL.get(p, p) for p in preds], means, lo, hi, False)
         ax.set_title(f"{mode} errors at {100 * err:g}%" if mode != "none" else "no corruption", fontsize=9)
         ax.tick_params(axis="x", labelsize=8)
-    axes[0].set_ylabel(f"RMS {kind} error ({_UNITS[kind]})")
+    axes[0].set_ylabel(f"RMS {kind} error ({STREAM_UNITS[kind]})")
     axes[-1].legend(fontsize=7)
     fig.suptitle(f"{kind} stream by loss model at {100 * cfg.average_loss:g}% loss, {operator} trajectories",
                  fontsize=9)
@@ -171,7 +170,7 @@ def delay_figures(result: DelayResult, out_dir: str | Path) -> dict[str, Path]:
             m = np.array([mean_ci(scores.rms[:, c, j]).mean for c in range(len(delays))])
             ax.plot(delays, m, marker="o", ms=3, label=_LABEL.get(p, p))
         ax.set_xlabel("one-way delay (ms)")
-        ax.set_ylabel(f"RMS {kind} error vs current truth ({_UNITS[kind]})")
+        ax.set_ylabel(f"RMS {kind} error vs current truth ({STREAM_UNITS[kind]})")
         ax.set_title(f"{kind} stream", fontsize=9)
         if _needs_log(scores.rms):
             ax.set_yscale("log")
@@ -193,7 +192,7 @@ def _headline_rows(cells: list[dict[str, Any]], kinds: Sequence[str], err: float
             continue
         row = [c["loss_model"], c["mode"], f"{100 * c['error']:g}%"]
         for kind in kinds:
-            u = _UNITS[kind]
+            u = STREAM_UNITS[kind]
             for p in preds:
                 row.append(_ci(c[f"{kind}_rms_{u}"][p]))
             d = c[f"{kind}_diff_vs_{REFERENCE}_{u}"].get("ped")
@@ -204,7 +203,7 @@ def _headline_rows(cells: list[dict[str, Any]], kinds: Sequence[str], err: float
 
 def _verdicts(cells: list[dict[str, Any]], kind: str) -> tuple[list[str], list[str]]:
     """Cells where PED is better / worse than the gated EKF beyond the paired CI."""
-    u = _UNITS[kind]
+    u = STREAM_UNITS[kind]
     better, worse = [], []
     for c in cells:
         d = c.get(f"{kind}_diff_vs_{REFERENCE}_{u}", {}).get("ped")
@@ -229,7 +228,7 @@ def _claims(d: dict[str, Any], cfg: Any) -> Table:
                      f"{ac.get('mode', '?')})", _pct(v), "yes" if v is not None and v >= paper else "no"])
 
     def diff(c: dict[str, Any], kind: str) -> dict[str, Any]:
-        return c[f"{kind}_diff_vs_{REFERENCE}_{_UNITS[kind]}"]["ped"]
+        return c[f"{kind}_diff_vs_{REFERENCE}_{STREAM_UNITS[kind]}"]["ped"]
 
     at12 = [c for c in cells if c["error"] == cfg.average_error]
     if at12 and "force_rms_N" in at12[0]:
@@ -318,7 +317,7 @@ def transmission_section(result: TransmissionResult, out_dir: str | Path) -> Sec
     tables.append(_claims(d, cfg))
     header = ["loss model", "mode", "error"]
     for kind in kinds:
-        header += [f"{kind} {_LABEL[p]} ({_UNITS[kind]})" for p in preds] + [f"{kind} PED − gated (rel, wins)"]
+        header += [f"{kind} {_LABEL[p]} ({STREAM_UNITS[kind]})" for p in preds] + [f"{kind} PED − gated (rel, wins)"]
     tables.append(Table(header, _headline_rows(d["cells"], kinds, cfg.average_error, cfg.average_loss, preds),
                         caption=f"RMS error, mean [95% CI] over seeds, at {100 * cfg.average_loss:g}% loss, "
                                 f"{100 * cfg.average_error:g}% and 0% error, by loss model."))
@@ -369,11 +368,11 @@ def transmission_section(result: TransmissionResult, out_dir: str | Path) -> Sec
             for c in d["cells"]:
                 if c["mode"] != mode or c["loss_model"] != "bernoulli":
                     continue
-                u = _UNITS[kind]
+                u = STREAM_UNITS[kind]
                 rows.append([f"{100 * c['error']:g}%", f"{100 * c['loss']:g}%"]
                             + [_ci(c[f"{kind}_rms_{u}"][p]) for p in preds])
             if rows:
-                caption = f"Fig. 7 grid, {kind} RMS ({_UNITS[kind]}), {mode} errors, Bernoulli loss."
+                caption = f"Fig. 7 grid, {kind} RMS ({STREAM_UNITS[kind]}), {mode} errors, Bernoulli loss."
                 tables.append(Table(["error", "loss"] + [_LABEL[p] for p in preds], rows, caption=caption))
     captions = {
         k: (f"Fig. 7 equivalent, {k.split('_')[1]} stream, {k.split('_')[2]} errors: RMS by transmission error "
@@ -396,7 +395,7 @@ def delay_section(result: DelayResult, out_dir: str | Path) -> Section:
     for c in d["cells"]:
         row = [f"{c['delay_ms']:g}"]
         for kind in kinds:
-            u = _UNITS[kind]
+            u = STREAM_UNITS[kind]
             row += [_fmt(c[f"{kind}_rms_{u}"][p]["mean"]) for p in preds]
         if "force" in kinds:
             row.append(_fmt(c["breakthrough_delay_ms"]["ped"]["median"]))
