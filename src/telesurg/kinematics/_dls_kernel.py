@@ -160,6 +160,12 @@ def joint_rate(
     Nakamura-Hanafusa value times ``damping_factor``.  The secondary part is
     scaled so that none of its entries exceeds ``max_secondary``.  Frozen
     joints get ``qdot = 0``.
+
+    (Longer than our ~80 lines: eq. 10 is written out as one sequence of
+    explicit loops on preallocated arrays, in the order of the formula above;
+    its pieces -- the damped inverse, the null-space projector, the weighted
+    secondary task -- share their temporaries, so cutting it would only pass
+    them around.)
     """
     n = jac.shape[1]
     jjt = _jjt(jac, free)
@@ -314,6 +320,10 @@ def ik_iteration(
     returns ``STEPPED``.  The update is a backtracking line search on
     ``|e|^2``: if the error grew since the last accepted point, the last step
     is halved (up to ``MAX_HALVINGS`` times), else a new step is computed.
+
+    (Longer than our ~80 lines: eq. 12's error, the convergence test and the
+    line search are one decision on the same state vector; it is the single
+    compiled tick that :meth:`DampedLeastSquaresIK.solve` loops over.)
     """
     n = q.shape[0]
     e = np.empty(6)

@@ -78,6 +78,46 @@ class IKResult:
     residual_orientation_rad: float
 
 
+def _check_iterations(max_iterations: object, min_iterations: object) -> None:
+    # Local checks, not telesurg._validation's: kinematics is a leaf package (it imports only telesurg.errors).
+    if isinstance(max_iterations, bool) or not isinstance(max_iterations, int | np.integer):
+        raise ConfigError(f"max_iterations must be an integer; found {max_iterations!r}")
+    if max_iterations < 1:
+        raise ConfigError(f"max_iterations must be >= 1; found {max_iterations}")
+    if (
+        isinstance(min_iterations, bool)
+        or not isinstance(min_iterations, int | np.integer)
+        or not 0 <= min_iterations <= max_iterations
+    ):
+        raise ConfigError(f"min_iterations must be an integer in [0, max_iterations]; found {min_iterations!r}")
+
+
+def _secondary_weights(secondary_weights: ArrayLike | None, joint_range: NDArray[np.float64],
+                       n: int) -> NDArray[np.float64]:
+    """The null-space task's weights (n,): the given ones, or ``1 / range`` (joint-limit avoidance)."""
+    if secondary_weights is None:
+        return 1.0 / joint_range  # type: ignore[no-any-return]
+    weights = np.array(secondary_weights, dtype=float)
+    if weights.shape != (n,) or not np.all(np.isfinite(weights)) or np.any(weights < 0):
+        raise ConfigError(f"secondary_weights must be {n} finite non-negative numbers; found {secondary_weights!r}")
+    return weights
+
+
+def _manipulability_threshold(threshold: float | None, robot: RobotModel, rest: NDArray[np.float64]) -> float:
+    """The damping's manipulability threshold: the given one, or a tenth of the rest pose's manipulability."""
+    if threshold is None:
+        w0 = 0.1 * robot.manipulability(rest)
+        if w0 <= 0.0:
+            raise ConfigError(
+                "rest_q is singular (zero manipulability): give manipulability_threshold or a non-singular rest_q"
+            )
+        return float(w0)
+    w0 = float(threshold)
+    if not (math.isfinite(w0) and w0 > 0.0):
+        raise ConfigError(f"manipulability_threshold must be positive; found {threshold!r}")
+    return w0
+
+
 class DampedLeastSquaresIK:
     """Pose IK of a redundant arm by damped least squares with a null-space task.
 
@@ -161,18 +201,7 @@ class DampedLeastSquaresIK:
         if not isinstance(robot, RobotModel):
             raise ConfigError(f"robot must be a RobotModel; found {type(robot).__name__}")
         n = robot.n_joints
-        if isinstance(max_iterations, bool) or not isinstance(max_iterations, int | np.integer):
-            raise ConfigError(f"max_iterations must be an integer; found {max_iterations!r}")
-        if max_iterations < 1:
-            raise ConfigError(f"max_iterations must be >= 1; found {max_iterations}")
-        if (
-            isinstance(min_iterations, bool)
-            or not isinstance(min_iterations, int | np.integer)
-            or not 0 <= min_iterations <= max_iterations
-        ):
-            raise ConfigError(
-                f"min_iterations must be an integer in [0, max_iterations]; found {min_iterations!r}"
-            )
+        _check_iterations(max_iterations, min_iterations)
         for name, value in (
             ("position_tolerance_m", position_tolerance_m),
             ("orientation_tolerance_rad", orientation_tolerance_rad),
@@ -193,28 +222,8 @@ class DampedLeastSquaresIK:
             if rest_q is None
             else robot.check_q(rest_q, within_limits=True, what="rest_q")
         )
-        if secondary_weights is None:
-            weights = 1.0 / limits.range
-        else:
-            weights = np.array(secondary_weights, dtype=float)
-            if weights.shape != (n,) or not np.all(np.isfinite(weights)) or np.any(weights < 0):
-                raise ConfigError(
-                    f"secondary_weights must be {n} finite non-negative numbers; "
-                    f"found {secondary_weights!r}"
-                )
-        if manipulability_threshold is None:
-            w0 = 0.1 * robot.manipulability(rest)
-            if w0 <= 0.0:
-                raise ConfigError(
-                    "rest_q is singular (zero manipulability): give manipulability_threshold "
-                    "or a non-singular rest_q"
-                )
-        else:
-            w0 = float(manipulability_threshold)
-            if not (math.isfinite(w0) and w0 > 0.0):
-                raise ConfigError(
-                    f"manipulability_threshold must be positive; found {manipulability_threshold!r}"
-                )
+        weights = _secondary_weights(secondary_weights, limits.range, n)
+        w0 = _manipulability_threshold(manipulability_threshold, robot, rest)
 
         self.robot = robot
         self.max_iterations = int(max_iterations)
@@ -236,18 +245,7 @@ class DampedLeastSquaresIK:
         self._upper = np.array(limits.upper)
         self._active = np.flatnonzero(weights > 0.0).astype(np.int64)
         self._w_active = np.ascontiguousarray(weights[self._active])
-        params = np.empty(_kernel.N_PARAMS)
-        params[_kernel.P_TOL_POSITION] = self.position_tolerance_m
-        params[_kernel.P_TOL_ORIENTATION] = self.orientation_tolerance_rad
-        params[_kernel.P_MAX_POSITION_STEP] = self.max_position_step_m
-        params[_kernel.P_MAX_STEP] = self.max_step_rad
-        params[_kernel.P_MAX_SECONDARY_STEP] = self.max_secondary_step_rad
-        params[_kernel.P_DAMPING_MAX2] = self.damping_max**2
-        params[_kernel.P_MANIPULABILITY_THRESHOLD] = self.manipulability_threshold
-        params[_kernel.P_SECONDARY_GAIN] = self.secondary_gain
-        params[_kernel.P_SECONDARY_DAMPING2] = self.secondary_damping**2
-        params[_kernel.P_DAMPING_ERROR_SCALE] = self.damping_error_scale
-        self._params = params
+        self._params = self._kernel_params()
         self._state = _kernel.new_state(n)
         # The solver gets its own copy of the model so that its Data buffer is
         # not shared with callers of robot.fk().
@@ -259,6 +257,21 @@ class DampedLeastSquaresIK:
         # Compile the kernels now (numba JIT, a few seconds once per process)
         # rather than inside the first 1 kHz tick.
         self.solve_unchecked(np.zeros(3), np.eye(3), rest.copy(), rest.copy())
+
+    def _kernel_params(self) -> NDArray[np.float64]:
+        """The solver's settings as the kernel's parameter vector (layout ``P_*`` of ``_dls_kernel``)."""
+        params = np.empty(_kernel.N_PARAMS)
+        params[_kernel.P_TOL_POSITION] = self.position_tolerance_m
+        params[_kernel.P_TOL_ORIENTATION] = self.orientation_tolerance_rad
+        params[_kernel.P_MAX_POSITION_STEP] = self.max_position_step_m
+        params[_kernel.P_MAX_STEP] = self.max_step_rad
+        params[_kernel.P_MAX_SECONDARY_STEP] = self.max_secondary_step_rad
+        params[_kernel.P_DAMPING_MAX2] = self.damping_max**2
+        params[_kernel.P_MANIPULABILITY_THRESHOLD] = self.manipulability_threshold
+        params[_kernel.P_SECONDARY_GAIN] = self.secondary_gain
+        params[_kernel.P_SECONDARY_DAMPING2] = self.secondary_damping**2
+        params[_kernel.P_DAMPING_ERROR_SCALE] = self.damping_error_scale
+        return params
 
     # ------------------------------------------------------------------ public, checked
     def solve(

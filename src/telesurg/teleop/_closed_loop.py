@@ -91,6 +91,7 @@ TRACE_COLUMNS: tuple[str, ...] = (
     "flags",
     "energy_J",
 )
+_COL = {name: i for i, name in enumerate(TRACE_COLUMNS)}
 
 
 @dataclass(frozen=True)
@@ -471,15 +472,7 @@ class ClosedLoop:
         step_times_ns: list[int] | None,
     ) -> TrialResult:
         """Engage both ends, then tick master, channel, slave at 1 kHz; locals only in the hot path."""
-        from telesurg.haptics import (
-            FLAG_DEPTH_WALL,
-            FLAG_DEVIATION_BAND,
-            FLAG_FORCE_BAND,
-            FLAG_FORCE_SATURATED,
-            FLAG_PASSIVITY_FORCE,
-            FLAG_PASSIVITY_TORQUE,
-            FLAG_TORQUE_BAND,
-        )
+        from telesurg import haptics as h
 
         cfg = self.config
         dt = cfg.dt_s
@@ -508,8 +501,9 @@ class ClosedLoop:
         clock = time.perf_counter_ns
         timing = step_times_ns is not None
         n_assist = n_sat = n_pc = n_reach = n_ik = 0
-        assist_mask = FLAG_DEPTH_WALL | FLAG_DEVIATION_BAND | FLAG_FORCE_BAND | FLAG_TORQUE_BAND
-        pc_mask = FLAG_PASSIVITY_FORCE | FLAG_PASSIVITY_TORQUE
+        assist_mask = h.FLAG_DEPTH_WALL | h.FLAG_DEVIATION_BAND | h.FLAG_FORCE_BAND | h.FLAG_TORQUE_BAND
+        pc_mask = h.FLAG_PASSIVITY_FORCE | h.FLAG_PASSIVITY_TORQUE
+        sat_mask = h.FLAG_FORCE_SATURATED
         t_through = math.inf
         for k in range(n_max):
             t0 = clock() if timing else 0
@@ -523,7 +517,7 @@ class ClosedLoop:
             if flags:
                 if flags & assist_mask:
                     n_assist += 1
-                if flags & FLAG_FORCE_SATURATED:
+                if flags & sat_mask:
                     n_sat += 1
                 if flags & pc_mask:
                     n_pc += 1
@@ -558,8 +552,8 @@ class ClosedLoop:
         t_through: float,
     ) -> TrialResult:
         n_assist, n_sat, n_pc, n_reach, n_ik = counts
-        tip = data[:, 1:4]
-        force = data[:, 4:7]
+        tip = data[:, _COL["tip_x_mm"] : _COL["tip_z_mm"] + 1]
+        force = data[:, _COL["fx_N"] : _COL["fz_N"] + 1]
         pd_mm = float(np.max(tip[:, 2]))
         pf = float(np.max(np.linalg.norm(force, axis=1)))
         dv = 0.0
@@ -585,7 +579,7 @@ class ClosedLoop:
             breakthrough_time_s=float(t_through) if math.isfinite(t_through) else math.nan,
             arrest_time_s=math.nan if op.arrest_time_s is None else float(op.arrest_time_s),
             arrest_cue=op.arrest_cue or "none",
-            duration_s=float(data[-1, 0]) if n_ticks else 0.0,
+            duration_s=float(data[-1, _COL["t_s"]]) if n_ticks else 0.0,
             punctures=wall.punctures,
             pops_felt=int(op.pops_felt),
             assistance_fraction=n_assist / max(n_ticks, 1),

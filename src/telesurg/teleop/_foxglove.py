@@ -350,8 +350,26 @@ def robot_description(robot: RobotModel, mapping: MasterSlaveMapping | None = No
         material = ET.Element("material", name=name)
         ET.SubElement(material, "color", rgba=rgba)
         root.insert(i, material)
-    r_link, r_joint, r_tool = link_radius_mm / 1e3, joint_radius_mm / 1e3, tool_radius_mm / 1e3
+    _add_joint_visuals(joints, links, bare, robot.tool_frame, link_radius_mm / 1e3, joint_radius_mm / 1e3,
+                       tool_radius_mm / 1e3)
     children = {joint.find("child").get("link") for joint in joints}  # type: ignore[union-attr]
+    roots = [name for name in links if name not in children]
+    if len(roots) != 1:
+        raise ConfigError(f"URDF: expected one root link, found {roots}")
+    root_link = str(roots[0])
+    if root_link in bare:
+        _visual(links[root_link], "base_plate", (0.0, 0.0, -0.005), (0.0, 0.0, 0.0), "box",
+                {"size": _vec((12 * link_radius_mm / 1e3, 12 * link_radius_mm / 1e3, 0.010))}, "telesurg_link")
+    if mapping is not None:
+        _add_port(root, root_link, links, mapping, port_radius_mm / 1e3)
+    ET.indent(root)
+    return '<?xml version="1.0" encoding="utf-8"?>\n' + ET.tostring(root, encoding="unicode") + "\n"
+
+
+def _add_joint_visuals(joints: list[ET.Element], links: dict[str | None, ET.Element], bare: set[str | None],
+                       tool_frame: str, r_link: float, r_joint: float, r_tool: float) -> None:
+    """Cylinders on the links without visuals: a segment to each child joint (the trocar thinner), a housing
+    along each moving joint's axis (radii in m)."""
     for joint in joints:
         parent = joint.find("parent").get("link")  # type: ignore[union-attr]
         child = joint.find("child").get("link")  # type: ignore[union-attr]
@@ -359,7 +377,7 @@ def robot_description(robot: RobotModel, mapping: MasterSlaveMapping | None = No
         xyz = _floats(None if origin is None else origin.get("xyz"), (0.0, 0.0, 0.0), f"joint {joint.get('name')} xyz")
         length = math.sqrt(sum(v * v for v in xyz))
         if parent in bare and length > 1e-6:
-            tool = child == robot.tool_frame
+            tool = child == tool_frame
             _visual(links[parent], f"{joint.get('name')}_segment", [0.5 * v for v in xyz],
                     _rpy_z_along((xyz[0] / length, xyz[1] / length, xyz[2] / length)), "cylinder",
                     {"radius": repr(r_tool if tool else r_link), "length": repr(length)},
@@ -372,17 +390,6 @@ def robot_description(robot: RobotModel, mapping: MasterSlaveMapping | None = No
             _visual(links[child], f"{joint.get('name')}_housing", (0.0, 0.0, 0.0),
                     _rpy_z_along((axis[0] / n, axis[1] / n, axis[2] / n)), "cylinder",
                     {"radius": repr(r_joint), "length": repr(2.0 * r_joint)}, "telesurg_joint")
-    roots = [name for name in links if name not in children]
-    if len(roots) != 1:
-        raise ConfigError(f"URDF: expected one root link, found {roots}")
-    root_link = str(roots[0])
-    if root_link in bare:
-        _visual(links[root_link], "base_plate", (0.0, 0.0, -0.005), (0.0, 0.0, 0.0), "box",
-                {"size": _vec((12 * link_radius_mm / 1e3, 12 * link_radius_mm / 1e3, 0.010))}, "telesurg_link")
-    if mapping is not None:
-        _add_port(root, root_link, links, mapping, port_radius_mm / 1e3)
-    ET.indent(root)
-    return '<?xml version="1.0" encoding="utf-8"?>\n' + ET.tostring(root, encoding="unicode") + "\n"
 
 
 def _check_describes(robot: RobotModel, links: dict[str | None, ET.Element], joints: list[ET.Element]) -> None:

@@ -184,6 +184,66 @@ class _CappedReader:
         return self._pos
 
 
+def _scan(records: Any, capped: _CappedReader, size: int, truncation: tuple[type[BaseException], ...],
+          ) -> tuple[dict[int, tuple[list[int], list[int], list[bytes]]], dict[int, tuple[str, str]], dict[str, str],
+                     bool, str | None]:
+    """The records after the header: each channel's (log times, publish times, data), the channels' (topic,
+    schema), the session metadata, whether the footer was reached, and why the reading stopped early."""
+    from mcap.exceptions import EndOfFile
+    from mcap.records import Channel, Footer, Message, Metadata, Schema
+
+    schemas: dict[int, str] = {}
+    channels: dict[int, tuple[str, str]] = {}
+    by_channel: dict[int, tuple[list[int], list[int], list[bytes]]] = {}
+    metadata: dict[str, str] = {}
+    complete = False
+    stopped = None
+    try:
+        for record in records:
+            if isinstance(record, Message):
+                lists = by_channel.get(record.channel_id)
+                if lists is None:
+                    if record.channel_id not in channels:
+                        raise ValueError(f"message on unknown channel {record.channel_id}")
+                    lists = by_channel[record.channel_id] = ([], [], [])
+                lists[0].append(record.log_time)
+                lists[1].append(record.publish_time)
+                lists[2].append(record.data)
+            elif isinstance(record, Schema):
+                schemas[record.id] = record.name
+            elif isinstance(record, Channel):
+                channels[record.id] = (record.topic, schemas.get(record.schema_id, ""))
+            elif isinstance(record, Metadata) and record.name == SESSION_METADATA:
+                metadata = dict(record.metadata)
+            elif isinstance(record, Footer):
+                complete = True
+    except EndOfFile:
+        stopped = f"the file ends at byte {capped.tell()} without the MCAP footer (the writer did not close it)"
+    except truncation as exc:
+        stopped = f"a cut or damaged record near byte {capped.tell()} of {size} ({exc})"
+    return by_channel, channels, metadata, complete, stopped
+
+
+def _topics(by_channel: dict[int, tuple[list[int], list[int], list[bytes]]],
+            channels: dict[int, tuple[str, str]]) -> dict[str, TopicLog]:
+    """One :class:`TopicLog` per topic (two channels on one topic kept together, in log-time order)."""
+    topics: dict[str, TopicLog] = {}
+    for cid, (log_times, pub_times, raw) in by_channel.items():
+        topic, schema = channels[cid]
+        if topic in topics:  # two channels on one topic: keep them together, in log-time order
+            old = topics[topic]
+            log_times = [*old.log_time_ns.tolist(), *log_times]
+            pub_times = [*old.t_ns.tolist(), *pub_times]
+            raw = [*old.raw, *raw]
+            order = np.argsort(np.asarray(log_times), kind="stable")
+            log_times = [log_times[i] for i in order]
+            pub_times = [pub_times[i] for i in order]
+            raw = [raw[i] for i in order]
+        topics[topic] = TopicLog(topic, schema, np.asarray(log_times, dtype=np.int64),
+                                 np.asarray(pub_times, dtype=np.int64), tuple(raw))
+    return topics
+
+
 def read_session(path: PathLike) -> SessionRecord:
     """Read a session log, also one whose writer was killed (no summary, no footer).
 
@@ -204,8 +264,8 @@ def read_session(path: PathLike) -> SessionRecord:
         If the file does not exist, is empty, is not MCAP, or ends before the
         end of its header.
     """
-    from mcap.exceptions import EndOfFile, InvalidMagic
-    from mcap.records import Channel, Footer, Header, Message, Metadata, Schema
+    from mcap.exceptions import InvalidMagic
+    from mcap.records import Header
     from mcap.stream_reader import StreamReader
 
     file = os.fspath(path)
@@ -221,12 +281,6 @@ def read_session(path: PathLike) -> SessionRecord:
         raise DataError("file is empty, expected a session log (MCAP)", file=file)
     truncation = _truncation_errors()
     header_errors: tuple[type[BaseException], ...] = (*truncation, StopIteration)
-    schemas: dict[int, str] = {}
-    channels: dict[int, tuple[str, str]] = {}
-    by_channel: dict[int, tuple[list[int], list[int], list[bytes]]] = {}
-    metadata: dict[str, str] = {}
-    complete = False
-    stopped = None
     try:
         fh = open(file, "rb")  # noqa: SIM115 - closed below
     except OSError as exc:
@@ -246,43 +300,8 @@ def read_session(path: PathLike) -> SessionRecord:
         if not isinstance(header, Header):
             raise DataError(f"not an MCAP session log: expected a header record, found {type(header).__name__}",
                             file=file)
-        try:
-            for record in records:
-                if isinstance(record, Message):
-                    lists = by_channel.get(record.channel_id)
-                    if lists is None:
-                        if record.channel_id not in channels:
-                            raise ValueError(f"message on unknown channel {record.channel_id}")
-                        lists = by_channel[record.channel_id] = ([], [], [])
-                    lists[0].append(record.log_time)
-                    lists[1].append(record.publish_time)
-                    lists[2].append(record.data)
-                elif isinstance(record, Schema):
-                    schemas[record.id] = record.name
-                elif isinstance(record, Channel):
-                    channels[record.id] = (record.topic, schemas.get(record.schema_id, ""))
-                elif isinstance(record, Metadata) and record.name == SESSION_METADATA:
-                    metadata = dict(record.metadata)
-                elif isinstance(record, Footer):
-                    complete = True
-        except EndOfFile:
-            stopped = f"the file ends at byte {capped.tell()} without the MCAP footer (the writer did not close it)"
-        except truncation as exc:
-            stopped = f"a cut or damaged record near byte {capped.tell()} of {st.st_size} ({exc})"
-    topics: dict[str, TopicLog] = {}
-    for cid, (log_times, pub_times, raw) in by_channel.items():
-        topic, schema = channels[cid]
-        if topic in topics:  # two channels on one topic: keep them together, in log-time order
-            old = topics[topic]
-            log_times = [*old.log_time_ns.tolist(), *log_times]
-            pub_times = [*old.t_ns.tolist(), *pub_times]
-            raw = [*old.raw, *raw]
-            order = np.argsort(np.asarray(log_times), kind="stable")
-            log_times = [log_times[i] for i in order]
-            pub_times = [pub_times[i] for i in order]
-            raw = [raw[i] for i in order]
-        topics[topic] = TopicLog(topic, schema, np.asarray(log_times, dtype=np.int64),
-                                 np.asarray(pub_times, dtype=np.int64), tuple(raw))
+        by_channel, channels, metadata, complete, stopped = _scan(records, capped, st.st_size, truncation)
+    topics = _topics(by_channel, channels)
     process = metadata.get("process")
     return SessionRecord(file, process if process in PROCESSES else None, metadata, complete,
                          None if complete else stopped, topics)
