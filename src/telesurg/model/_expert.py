@@ -220,7 +220,8 @@ class ExpertModel:
         """
         unknown = sorted(set(params) - set(_PARAMS))
         if unknown:
-            raise ConfigError(f"ExpertModel.set_params: unknown parameter(s) {unknown}; expected some of {list(_PARAMS)}")
+            raise ConfigError(f"ExpertModel.set_params: unknown parameter(s) {unknown}; "
+                              f"expected some of {list(_PARAMS)}")
         for name, value in params.items():
             setattr(self, name, value)
         return self
