@@ -17,13 +17,13 @@ leave.  Baselines use the values tuned without corruption (mode ``none``).
 
 from __future__ import annotations
 
-import math
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
 
+from telesurg._validation import integer, non_negative, probability
 from telesurg.data import DemoSet
 from telesurg.errors import ConfigError
 from telesurg.experiments._cell import Cell
@@ -71,16 +71,14 @@ class DelayConfig:
     def __post_init__(self) -> None:
         tuples_from_lists(self, ("delays_ms", "predictors", "streams", "operators"))
         d = self.delays_ms
-        if not d or any(isinstance(x, bool) or not isinstance(x, int | float) or not (math.isfinite(x) and x >= 0)
-                        for x in d):
-            raise ConfigError(f"DelayConfig: delays_ms must be non-negative numbers, got {d!r}")
-        object.__setattr__(self, "delays_ms", tuple(float(x) for x in d))
-        if not (math.isfinite(self.jitter) and self.jitter >= 0):
-            raise ConfigError(f"DelayConfig: jitter must be >= 0, got {self.jitter!r}")
-        if not 0.0 <= self.loss < 1.0:
-            raise ConfigError(f"DelayConfig: loss must be a rate in [0, 1), got {self.loss!r}")
-        if isinstance(self.seeds, bool) or not isinstance(self.seeds, int) or self.seeds < 1:
-            raise ConfigError(f"DelayConfig: seeds must be an integer >= 1, got {self.seeds!r}")
+        if isinstance(d, str) or not isinstance(d, tuple) or not d:
+            raise ConfigError(f"DelayConfig: delays_ms must be a non-empty tuple of delays (ms), got {d!r}")
+        object.__setattr__(self, "delays_ms",
+                           tuple(non_negative("DelayConfig", f"delays_ms[{i}]", x) for i, x in enumerate(d)))
+        non_negative("DelayConfig", "jitter", self.jitter)
+        if probability("DelayConfig", "loss", self.loss) == 1.0:
+            raise ConfigError("DelayConfig: loss must be < 1 (nothing would arrive), got 1.0")
+        integer("DelayConfig", "seeds", self.seeds, 1)
         if not self.delay_cap_s > max(self.delays_ms) / 1e3:
             raise ConfigError("DelayConfig: delay_cap_s must exceed the longest delay")
         self.protocol(0).validate()

@@ -23,6 +23,7 @@ from collections.abc import Callable, Sequence
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from typing import Any, Protocol, TypeVar
 
+from telesurg._validation import integer
 from telesurg.errors import ConfigError
 
 __all__ = ["DaskExecutor", "Executor", "ProcessExecutor", "SerialExecutor", "make_executor"]
@@ -68,8 +69,7 @@ class ProcessExecutor:
         self.workers = workers
 
     def map(self, fn: Callable[[T], R], items: Sequence[T], on_done: Progress | None = None) -> list[R]:
-        if isinstance(self.workers, bool) or not isinstance(self.workers, int) or self.workers < 1:
-            raise ConfigError(f"ProcessExecutor: workers must be an integer >= 1, got {self.workers!r}")
+        integer("ProcessExecutor", "workers", self.workers, 1)
         if not items:
             return []
         results: list[Any] = [None] * len(items)
@@ -155,8 +155,8 @@ def make_executor(
     """
     if dask_address:
         return DaskExecutor(dask_address)
-    if workers is not None and (isinstance(workers, bool) or not isinstance(workers, int) or workers < 1):
-        raise ConfigError(f"workers must be an integer >= 1, got {workers!r}")
+    if workers is not None:
+        integer("make_executor", "workers", workers, 1)
     if workers is None or workers == 1:
         return SerialExecutor()
     return ProcessExecutor(workers)

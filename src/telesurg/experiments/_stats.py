@@ -27,6 +27,7 @@ import numpy as np
 from numpy.typing import ArrayLike
 from scipy import stats
 
+from telesurg._validation import fraction
 from telesurg.errors import ConfigError
 
 __all__ = ["KruskalWallisResult", "MeanCI", "PairedDifference", "kruskal_wallis_exact", "mean_ci", "paired_difference"]
@@ -127,8 +128,7 @@ def mean_ci(values: ArrayLike, level: float = 0.95) -> MeanCI:
     >>> r.mean, round(r.lo, 4), round(r.hi, 4)
     (2.0, -0.4841, 4.4841)
     """
-    if not 0.0 < level < 1.0:
-        raise ConfigError(f"mean_ci: level must be in (0, 1), got {level!r}")
+    fraction("mean_ci", "level", level)
     a = _values("mean_ci", values)
     n = int(a.size)
     with np.errstate(over="ignore", invalid="ignore"):

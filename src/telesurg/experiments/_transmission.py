@@ -27,6 +27,7 @@ from typing import Any
 
 import numpy as np
 
+from telesurg._validation import fraction, integer, positive, real
 from telesurg.data import DemoSet
 from telesurg.errors import ConfigError
 from telesurg.experiments._cell import MODES, Cell
@@ -46,14 +47,15 @@ PAPER_AVERAGE_CASE = {"position": 0.588, "force": 0.426}
 
 
 def _rates(name: str, values: object, allow_zero: bool = False) -> tuple[float, ...]:
+    """``values`` as distinct rates in (0, 1) (or [0, 1) with ``allow_zero``)."""
     if isinstance(values, str) or not isinstance(values, tuple | list) or not values:
         raise ConfigError(f"TransmissionConfig: {name} must be a non-empty tuple of rates, got {values!r}")
     out: list[float] = []
-    for v in values:
-        if isinstance(v, bool) or not isinstance(v, int | float) or not (0.0 <= v < 1.0) or (v == 0 and not allow_zero):
-            raise ConfigError(f"TransmissionConfig: {name} must be rates in {'[0' if allow_zero else '(0'}, 1), "
-                              f"got {v!r}")
-        out.append(float(v))
+    for i, v in enumerate(values):
+        x = real("TransmissionConfig", f"{name}[{i}]", v)
+        if x != 0.0 or not allow_zero:
+            fraction("TransmissionConfig", f"{name}[{i}]", x)
+        out.append(x)
     if len(set(out)) != len(out):
         raise ConfigError(f"TransmissionConfig: {name} has repeated values: {values!r}")
     return tuple(out)
@@ -134,13 +136,11 @@ class TransmissionConfig:
         if bad:
             raise ConfigError(f"TransmissionConfig: novice_errors {bad} are not in the grid (errors, or 0 with "
                               "include_clean)")
-        if isinstance(self.seeds, bool) or not isinstance(self.seeds, int) or self.seeds < 1:
-            raise ConfigError(f"TransmissionConfig: seeds must be an integer >= 1, got {self.seeds!r}")
+        integer("TransmissionConfig", "seeds", self.seeds, 1)
         if self.headline_mode not in self.modes:
             raise ConfigError(f"TransmissionConfig: headline_mode {self.headline_mode!r} is not among modes "
                               f"{self.modes}")
-        if not (self.puncture_window_s > 0 and math.isfinite(self.puncture_window_s)):
-            raise ConfigError(f"TransmissionConfig: puncture_window_s must be > 0, got {self.puncture_window_s!r}")
+        positive("TransmissionConfig", "puncture_window_s", self.puncture_window_s)
         self.protocol(0).validate()
 
     @classmethod
