@@ -49,12 +49,11 @@ not notice edits to other modules a cached kernel calls into.)
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
 from numba import njit
 from numpy.typing import ArrayLike, NDArray
 
+from telesurg._validation import positive
 from telesurg.errors import ConfigError
 
 __all__ = ["TimeDomainPassivity"]
@@ -197,9 +196,7 @@ class TimeDomainPassivity:
     """
 
     def __init__(self, dt_s: float, *, enabled: bool = True) -> None:
-        if isinstance(dt_s, bool) or not isinstance(dt_s, int | float) or not (math.isfinite(dt_s) and dt_s > 0.0):
-            raise ConfigError(f"dt_s must be a finite number > 0, found {dt_s!r}")
-        self.dt_s = float(dt_s)
+        self.dt_s = positive("TimeDomainPassivity", "dt_s", dt_s)
         self.enabled = bool(enabled)
         self._state = np.zeros(N_STATE)
 

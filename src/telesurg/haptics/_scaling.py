@@ -19,12 +19,12 @@ per-sample bound, and is not enforced here; the peak limits are.
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, field
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from telesurg._validation import non_negative, positive
 from telesurg.errors import ConfigError
 from telesurg.kinematics import PHANTOM_PREMIUM_1_5, HapticDeviceLimits
 
@@ -57,17 +57,11 @@ class ForceScaling:
 
     def __post_init__(self) -> None:
         for name in ("slave_force_range_N", "slave_torque_range_Nm"):
-            value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, int | float) or not (
-                math.isfinite(value) and value > 0.0
-            ):
-                raise ConfigError(f"ForceScaling.{name} must be a finite number > 0, found {value!r}")
+            positive("ForceScaling", name, getattr(self, name))
         if not isinstance(self.device, HapticDeviceLimits):
             raise ConfigError(f"ForceScaling.device must be a HapticDeviceLimits, found {type(self.device).__name__}")
         for name in ("peak_force_N", "peak_torque_Nm"):
-            value = getattr(self.device, name)
-            if not (math.isfinite(value) and value > 0.0):
-                raise ConfigError(f"device.{name} must be finite and > 0, found {value!r}")
+            positive("ForceScaling.device", name, getattr(self.device, name))
 
     @property
     def force_scale(self) -> float:
@@ -112,8 +106,7 @@ def saturate_norm(vector: ArrayLike, limit: float) -> NDArray[np.float64]:
     v = np.array(vector, dtype=np.float64)
     if v.shape != (3,) or not np.all(np.isfinite(v)):
         raise ConfigError(f"vector must be 3 finite numbers, found {vector!r}")
-    if not (math.isfinite(limit) and limit >= 0.0):
-        raise ConfigError(f"limit must be finite and >= 0, found {limit!r}")
+    limit = non_negative("saturate_norm", "limit", limit)
     norm = float(np.linalg.norm(v))
     if norm > limit:
         v *= float(limit) / norm

@@ -10,7 +10,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from telesurg.errors import ConfigError
+from telesurg._validation import choice
 from telesurg.sim._patient import check_fields
 
 __all__ = ["OperatorParams", "sample_expert", "sample_novice", "sample_operator"]
@@ -295,9 +295,7 @@ _SAMPLERS = {"expert": sample_expert, "novice": sample_novice}
 
 
 def _check_kind(kind: object) -> str:
-    if not isinstance(kind, str) or kind not in _SAMPLERS:
-        raise ConfigError(f"operator must be one of {sorted(_SAMPLERS)}, found {kind!r}")
-    return kind
+    return choice("", "operator", kind, sorted(_SAMPLERS))
 
 
 def sample_operator(kind: str, rng: np.random.Generator) -> OperatorParams:

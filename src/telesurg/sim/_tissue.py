@@ -57,6 +57,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
+from telesurg._validation import positive, real
 from telesurg.errors import ConfigError
 from telesurg.sim._patient import TissueParams
 
@@ -249,12 +250,9 @@ class LayeredTissue:
         p = np.asarray(tip_position_mm, dtype=np.float64)
         if p.shape != (3,) or not np.all(np.isfinite(p)):
             raise ConfigError(f"tip_position_mm must be 3 finite numbers, found {tip_position_mm!r}")
-        if not (math.isfinite(dt_s) and dt_s > 0.0):
-            raise ConfigError(f"dt_s must be finite and > 0, found {dt_s!r}")
-        if not math.isfinite(axial_rate_rad_per_s):
-            raise ConfigError(f"axial_rate_rad_per_s must be finite, found {axial_rate_rad_per_s!r}")
-        fx, fy, fz, tx, ty, tz = self.step_unchecked(float(p[0]), float(p[1]), float(p[2]),
-                                                     float(axial_rate_rad_per_s), dt_s)
+        dt_s = positive("LayeredTissue.step", "dt_s", dt_s)
+        omega = real("LayeredTissue.step", "axial_rate_rad_per_s", axial_rate_rad_per_s)
+        fx, fy, fz, tx, ty, tz = self.step_unchecked(float(p[0]), float(p[1]), float(p[2]), omega, dt_s)
         return np.array([fx, fy, fz]), np.array([tx, ty, tz])
 
     def step_unchecked(self, x: float, y: float, z: float, omega: float, dt: float) -> tuple[float, ...]:

@@ -17,8 +17,8 @@ fixed delay lines (the channel), with simulated devices at both ends::
   impedance; the force the master renders adds to its dynamics, integrated
   semi-implicitly (damping implicit) at the loop rate.
 * The master's joints come from the stylus pose by the PHANToM's closed-form
-  inverse kinematics (the equations of
-  :func:`telesurg.kinematics.master_q_from_stylus_pose`, compiled); the
+  inverse kinematics (:func:`telesurg.kinematics.master_q_from_stylus_pose_into`,
+  the compiled form that :func:`~telesurg.kinematics.master_q_from_stylus_pose` calls); the
   command is :class:`~telesurg.kinematics.MasterSlaveMapping`'s tool-tip pose
   in the port frame plus the master's wrist roll; the slave derives the IK's
   null-space wrist target (the paper's joint constraints) from it.

@@ -12,7 +12,6 @@ from __future__ import annotations
 import contextlib
 import enum
 import json
-import math
 import os
 import threading
 from collections.abc import Mapping, Sequence
@@ -21,6 +20,7 @@ from typing import TYPE_CHECKING, Any
 from numpy.typing import NDArray
 
 from telesurg._clock import Clock, MonotonicClock
+from telesurg._validation import integer, positive
 from telesurg.errors import ConfigError
 
 if TYPE_CHECKING:
@@ -166,10 +166,8 @@ class SessionLog:
         live_port: int = 8765,
     ) -> None:
         topics = session_topics(process)
-        if not (isinstance(flush_interval_s, int | float) and 0 < flush_interval_s < math.inf):
-            raise ConfigError(f"flush_interval_s must be a number > 0 (seconds), found {flush_interval_s!r}")
-        if isinstance(chunk_size, bool) or not isinstance(chunk_size, int) or chunk_size < 1:
-            raise ConfigError(f"chunk_size must be an integer >= 1 (bytes), found {chunk_size!r}")
+        flush_interval_s = positive("SessionLog", "flush_interval_s", flush_interval_s)
+        chunk_size = integer("SessionLog", "chunk_size", chunk_size, 1)
         if compression not in _COMPRESSIONS:
             raise ConfigError(f"compression must be one of {', '.join(_COMPRESSIONS)}, found {compression!r}")
         file = os.fspath(path)

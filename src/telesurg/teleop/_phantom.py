@@ -23,7 +23,6 @@ closed or when the station has not refreshed them for ``stale_force_s``
 from __future__ import annotations
 
 import importlib
-import math
 import time
 from collections.abc import Callable
 from types import ModuleType
@@ -32,6 +31,7 @@ from typing import Any, NamedTuple
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from telesurg._validation import positive
 from telesurg.errors import ConfigError
 
 __all__ = ["PhantomMaster", "PhantomSnapshot"]
@@ -95,10 +95,8 @@ class PhantomMaster:
         sdk: ModuleType | None = None,
         clock_ns: Callable[[], int] = time.monotonic_ns,
     ) -> None:
-        if not (math.isfinite(max_force_N) and max_force_N > 0):
-            raise ConfigError(f"max_force_N must be a positive number, found {max_force_N!r}")
-        if not stale_force_s > 0:
-            raise ConfigError(f"stale_force_s must be > 0, found {stale_force_s!r}")
+        max_force_N = positive("PhantomMaster", "max_force_N", max_force_N)
+        stale_force_s = positive("PhantomMaster", "stale_force_s", stale_force_s)
         m = np.eye(4) if device_to_master is None else np.asarray(device_to_master, dtype=np.float64)
         if m.shape != (4, 4) or not np.all(np.isfinite(m)) or not np.allclose(m[3], (0, 0, 0, 1)):
             raise ConfigError(f"device_to_master must be a finite 4 x 4 homogeneous transform, found {m!r}")
