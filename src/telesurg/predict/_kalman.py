@@ -235,6 +235,7 @@ class KalmanPredictor(LanePredictor):
         hdr[kk.H_GATED] = float(nc > 0)
         hdr[kk.H_T] = t0
         hdr[kk.H_DT] = -1.0  # no entries held yet
+        hdr[kk.H_STEPS :: 12] = -1.0  # an empty cache of steps (a step is never negative)
         self._m = m
         self._start(kk.kalman_step, hdr, lanes)
 

@@ -59,7 +59,10 @@ A_UPDATE = 1.0  # accepted through the gate: Kalman update
 A_JUMP = 2.0  # accepted as a confirmed jump: re-initialised on the candidate track
 
 # Layout of a predictor's header row (kalman_step): model, window, gating, filter time, the step
-# whose transition entries are held, the entries, and scratch space.
+# whose transition entries are held, the entries, scratch space, and a cache of the entries of the
+# last N_STEPS distinct steps (each: the step, then its 11 entries; the next slot to replace first).
+# The steps of a regular tick grid differ in their last bits (``arange(n) * period``), so a
+# handful of distinct values recur; the cache saves recomputing their exponentials every tick.
 H_M = 0
 H_NC = 1
 H_GATED = 2
@@ -67,7 +70,10 @@ H_T = 3
 H_DT = 4
 H_FU = 5
 H_WORK = 16
-HEADER_SIZE = H_WORK + 29
+H_NEXT = 45
+H_STEPS = 46
+N_STEPS = 8
+HEADER_SIZE = H_STEPS + 12 * N_STEPS
 
 
 def lane_size(n_confirm: int) -> int:
@@ -442,6 +448,24 @@ def gated_tick(m, nc, gated, lane, fu, t, v, work):  # pragma: no cover - compil
     return lane[L_XPR], False
 
 
+@njit(cache=True, nogil=True, error_model="numpy", inline="always")
+def _entries_cached(hdr, m, dt, tau, fu):  # pragma: no cover - compiled
+    """:func:`transition_entries` of ``dt`` into ``fu``, from the header's cache of recent steps."""
+    for k in range(N_STEPS):
+        slot = H_STEPS + 12 * k
+        if hdr[slot] == dt:
+            for c in range(11):
+                fu[c] = hdr[slot + 1 + c]
+            return
+    transition_entries(m, dt, tau, fu)
+    k = int(hdr[H_NEXT])
+    slot = H_STEPS + 12 * k
+    hdr[slot] = dt
+    for c in range(11):
+        hdr[slot + 1 + c] = fu[c]
+    hdr[H_NEXT] = (k + 1) % N_STEPS
+
+
 @njit(cache=True, nogil=True, error_model="numpy")
 def kalman_step(hdr, lanes, t, y, out):  # pragma: no cover - compiled
     """One tick of one predictor: :func:`gated_tick` on each field; what ``step`` calls.
@@ -476,7 +500,7 @@ def kalman_step(hdr, lanes, t, y, out):  # pragma: no cover - compiled
         dt = 0.0
     fu = hdr[H_FU : H_FU + 11]
     if dt != hdr[H_DT]:
-        transition_entries(m, dt, lanes[0, L_TAU], fu)
+        _entries_cached(hdr, m, dt, lanes[0, L_TAU], fu)
         hdr[H_DT] = dt
     work = hdr[H_WORK : H_WORK + 29]
     tc = hdr[H_T]
