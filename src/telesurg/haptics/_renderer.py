@@ -546,7 +546,7 @@ class HapticRenderer:
         m[6:9] = _vec(master_position_mm, 3, "master_position_mm")
         m[9:12] = _vec(master_angle_rad, 3, "master_angle_rad")
         s = self._in
-        self.pack_input(*f.tolist(), *t.tolist(), d, *dev.tolist(), 1.0 if in_tissue else 0.0, m, s)
+        self.pack_input(*f.tolist(), *t.tolist(), d, *dev.tolist(), 1.0 if in_tissue else 0.0, m, s)  # type: ignore[call-arg]
         self.render_into(s, self._out)
         v = self._views
         flags = int(v.flags[0])

@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import math
 from enum import IntEnum
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -223,7 +224,8 @@ class DriftAndTremor:
         n = self.n
         return np.fft.irfft(np.fft.rfft(self._rng.standard_normal((n, 3)), axis=0) * self._gain[:, None], n=n, axis=0)
 
-    def lateral(self, t_s: NDArray[np.float64], tremor: NDArray[np.float64]) -> tuple[list[float], list[float]]:
+    def lateral(self, t_s: NDArray[np.floating[Any]],
+                tremor: NDArray[np.floating[Any]]) -> tuple[list[float], list[float]]:
         """Drift at the times ``t_s`` (m,) plus the lateral ``tremor`` (m, >= 2): ``x`` and ``y``, mm."""
         p = self.technique
         ph1, ph2, dir1, dir2 = self.drift_angles

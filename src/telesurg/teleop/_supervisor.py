@@ -215,15 +215,16 @@ class Supervisor(LatchedFaults):
     ('FRESH', 'first command')
     """
 
+    # (The state the fault paths write is in LatchedFaults.__slots__: _x, _y, _z, _mode, _stopped,
+    # _rearm_prev, _goal_mm, last_rearm_refusal.)
     __slots__ = (
         "params", "state", "ticks", "transition_count", "rejected_commands", "rearm_refusals",
-        "last_rearm_refusal", "clamped_commands", "prediction_fixes",
+        "clamped_commands", "prediction_fixes",
         "_fresh_ns", "_hold_ns", "_retract_ns", "_rearm_fresh_ns", "_rearm_gap_ns", "_wall", "_fault_depth",
         "_force2", "_vmax",
         "_vret", "_resume2", "_rearm2", "_lo", "_hi", "_box", "_buf", "_out", "_transitions", "_time_in_state",
-        "_mode", "_t_prev_ns", "_dt_s", "_x", "_y", "_z", "_known", "_ox", "_oy", "_oz", "_goal_mm", "_stopped",
+        "_t_prev_ns", "_dt_s", "_known", "_ox", "_oy", "_oz",
         "_have_cmd", "_rx", "_ry", "_rz", "_cx", "_cy", "_cz", "_t_cmd_ns", "_streak_ns", "_streak_broken",
-        "_rearm_prev",
     )  # fmt: skip
 
     def __init__(self, params: SupervisorParams | None = None, *, history: int = 100_000) -> None:

@@ -48,22 +48,23 @@ _FAULT = SafetyState.FAULT
 class LatchedFaults:
     """FAULT entry, the ticks inside FAULT and the re-arm; mixed into :class:`~telesurg.teleop.Supervisor`."""
 
-    __slots__ = ()
+    # The state these paths write (slots of every Supervisor).
+    __slots__ = ("_x", "_y", "_z", "_mode", "_stopped", "_rearm_prev", "_goal_mm", "last_rearm_refusal")
+    _x: float
+    _y: float
+    _z: float
+    _mode: int
+    _stopped: bool
+    _rearm_prev: bool
+    _goal_mm: float
+    last_rearm_refusal: str
 
-    if TYPE_CHECKING:  # the Supervisor's state these methods use
+    if TYPE_CHECKING:  # the rest of the Supervisor's state they read
         params: SupervisorParams
         rearm_refusals: dict[str, int]
-        last_rearm_refusal: str
-        _x: float
-        _y: float
-        _z: float
         _cx: float
         _cy: float
         _cz: float
-        _mode: int
-        _stopped: bool
-        _rearm_prev: bool
-        _goal_mm: float
         _wall: float
         _lo: tuple[float, float, float]
         _hi: tuple[float, float, float]
