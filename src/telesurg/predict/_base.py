@@ -35,7 +35,7 @@ import numpy as np
 from telesurg._validation import real
 from telesurg.errors import ConfigError, NotFittedError
 
-__all__ = ["MAX_ABS", "LanePredictor", "Predictor"]
+__all__ = ["MAX_ABS", "LanePredictor", "Predictor", "RecordPredictor"]
 
 #: Largest magnitude a predictor accepts as a value; larger (and non-finite) are dropped.
 MAX_ABS = 1e100
@@ -249,3 +249,50 @@ class LanePredictor(Predictor):
         lanes = np.ascontiguousarray(specs, dtype=np.float64)
         vals = np.ascontiguousarray(np.where(arrived, values, np.nan).T)
         return lanes, vals, np.empty_like(vals)
+
+
+class RecordPredictor(Predictor):
+    """A predictor of the 3 fields of a stream whose state is one float64 record (PED's predictors).
+
+    Subclasses build the record in ``reset`` and hand it to :meth:`_start_record`
+    with their parameters, their packed GMRs and where the tick writes the
+    rendered values and the accepted flags; their ``step`` converts the sample
+    with :meth:`_sample` and makes one call of their compiled step.
+    """
+
+    _state: np.ndarray
+
+    def _start_record(self, kernel: Callable[..., int], state: np.ndarray, params: np.ndarray,
+                      buffers: tuple[np.ndarray, np.ndarray], out_at: int, acc_at: int) -> None:
+        self._step_kernel = kernel
+        self._state = state
+        self._params = params
+        self._gmr, self._layout = buffers
+        self._rendered = state[out_at : out_at + 3]  # views: what the tick writes
+        self._accepted_flags = state[acc_at : acc_at + 3]
+        self.accepted = True
+        self._ready = True
+
+    def _checked(self) -> np.ndarray:
+        if not self._ready:
+            raise not_ready(type(self).__name__)
+        return self._state
+
+    def _sample(self, y: np.ndarray | None) -> tuple[np.ndarray, bool]:
+        """``(values, arrived)``: ``y`` as a contiguous (3,) float64 array, NaN when nothing arrived."""
+        if not self._ready:
+            raise not_ready(type(self).__name__)
+        if y is None:
+            return _NO_SAMPLE, False
+        values = np.ascontiguousarray(y, dtype=np.float64)
+        if values.shape != (3,):
+            raise wrong_length(type(self).__name__, values.size, 3)
+        return values, True
+
+    @property
+    def accepted_fields(self) -> np.ndarray:
+        self._checked()
+        return self._accepted_flags != 0.0
+
+
+_NO_SAMPLE = np.full(3, np.nan)  # read-only use: the ticks never write their input

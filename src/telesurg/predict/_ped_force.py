@@ -41,14 +41,14 @@ from telesurg.errors import ConfigError
 from telesurg.model import ExpertModel, PackedGMR
 from telesurg.model._transition import FORCE_STEP_GIVEN
 
-from ._base import Predictor, check_start, not_ready, wrong_length
+from ._base import RecordPredictor, check_start
 
 __all__ = ["PEDForcePredictor"]
 
 _DF = ("dfx_N", "dfy_N", "dfz_N")
 
 
-class PEDForcePredictor(Predictor):
+class PEDForcePredictor(RecordPredictor):
     """PED for the force stream (slave → master), 3 fields ``[fx, fy, fz]`` in newtons.
 
     Parameters
@@ -158,30 +158,13 @@ class PEDForcePredictor(Predictor):
         s[pk.F_OUT : pk.F_OUT + 3] = values
         s[pk.F_ACC : pk.F_ACC + 3] = 1.0
         s[pk.F_COV : pk.F_COV + 9] = (np.eye(3) * noise**2).ravel()
-        self._params = p
-        self._state = s
-        self._rendered = s[pk.F_OUT : pk.F_OUT + 3]  # a view: what the tick writes
-        self._gmr, self._layout = self._pack.buffers
-        self._step_kernel = pk.ped_force_step
-        self.accepted = True
-        self._ready = True
-
-    def _checked(self) -> np.ndarray:
-        if not self._ready:
-            raise not_ready(type(self).__name__)
-        return self._state
+        self._start_record(pk.ped_force_step, s, p, self._pack.buffers, pk.F_OUT, pk.F_ACC)
 
     @property
     def cov(self) -> np.ndarray:
         from ._ped_kernel import F_COV
 
         return self._checked()[F_COV : F_COV + 9].reshape(3, 3).copy()
-
-    @property
-    def accepted_fields(self) -> np.ndarray:
-        from ._ped_kernel import F_ACC
-
-        return self._checked()[F_ACC : F_ACC + 3] != 0.0
 
     @property
     def n_received(self) -> int:
@@ -196,16 +179,8 @@ class PEDForcePredictor(Predictor):
         return int(self._checked()[F_NREJ])
 
     def step(self, t_s: float, y: np.ndarray | None, aux: np.ndarray | None = None) -> np.ndarray:
-        if not self._ready:
-            raise not_ready(type(self).__name__)
+        values, arrived = self._sample(y)
         depth = math.nan if aux is None else float(aux[0])
-        if y is None:
-            values, arrived = _NONE3, False
-        else:
-            values = np.ascontiguousarray(y, dtype=np.float64)
-            if values.shape != (3,):
-                raise wrong_length(type(self).__name__, values.size, 3)
-            arrived = True
         self.accepted = self._step_kernel(self._state, self._params, self._gmr, self._layout, float(t_s), depth,
                                           arrived, values) == 3
         return self._rendered.copy()
@@ -264,8 +239,6 @@ class PEDForcePredictor(Predictor):
         ped_force_run(s, self._params, gmr, layout, rec, got, times, depth, out)
         return out
 
-
-_NONE3 = np.full(3, np.nan)
 
 #: Beta prior (rejected, accepted) of the corruption rate of the axial force.
 _EPS_PRIOR = (1.0, 49.0)

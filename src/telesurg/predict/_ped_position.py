@@ -16,7 +16,7 @@ from telesurg._validation import check_name
 from telesurg.errors import ConfigError
 from telesurg.model import ExpertModel, PackedGMR
 
-from ._base import Predictor, check_start, not_ready, wrong_length
+from ._base import RecordPredictor, check_start
 from ._gated import GatedKalmanPredictor
 
 __all__ = ["PEDPositionPredictor"]
@@ -33,7 +33,7 @@ CONSISTENCY_WINDOW_S = 0.2
 CONSISTENCY_SD = 1.0
 
 
-class PEDPositionPredictor(Predictor):
+class PEDPositionPredictor(RecordPredictor):
     """PED for the position stream (master → slave), 3 fields ``[x, y, z]`` in millimetres.
 
     A gated constant-velocity Kalman filter (:class:`GatedKalmanPredictor`,
@@ -139,29 +139,12 @@ class PEDPositionPredictor(Predictor):
         s[pk.Q_TBREAK] = -math.inf
         s[pk.Q_OUT : pk.Q_OUT + 3] = values
         s[pk.Q_ACC : pk.Q_ACC + 3] = 1.0
-        self._params = p
-        self._state = s
-        self._rendered = s[pk.Q_OUT : pk.Q_OUT + 3]  # a view: what the tick writes
-        self._gmr, self._layout = self._pack.buffers
-        self._step_kernel = pk.ped_position_step
-        self.accepted = True
-        self._ready = True
-
-    def _checked(self) -> np.ndarray:
-        if not self._ready:
-            raise not_ready(type(self).__name__)
-        return self._state
+        self._start_record(pk.ped_position_step, s, p, self._pack.buffers, pk.Q_OUT, pk.Q_ACC)
 
     @property
     def cov(self) -> np.ndarray:
         self._checked()
         return self._filter.cov
-
-    @property
-    def accepted_fields(self) -> np.ndarray:
-        from ._ped_kernel import Q_ACC
-
-        return self._checked()[Q_ACC : Q_ACC + 3] != 0.0
 
     @property
     def consistent(self) -> bool:
@@ -177,14 +160,7 @@ class PEDPositionPredictor(Predictor):
         return bool(is_consistent(self._checked(), self._params))
 
     def step(self, t_s: float, y: np.ndarray | None, aux: np.ndarray | None = None) -> np.ndarray:
-        if not self._ready:
-            raise not_ready(type(self).__name__)
-        if y is None:
-            values = _NONE3
-        else:
-            values = np.ascontiguousarray(y, dtype=np.float64)
-            if values.shape != (3,):
-                raise wrong_length(type(self).__name__, values.size, 3)
+        values, _ = self._sample(y)
         contact = fz = math.nan
         if aux is not None:
             contact = float(aux[0])
@@ -218,5 +194,3 @@ class PEDPositionPredictor(Predictor):
                          np.ascontiguousarray(cols[:, 0]), np.ascontiguousarray(cols[:, 1]), aux is not None, out)
         return out
 
-
-_NONE3 = np.full(3, np.nan)

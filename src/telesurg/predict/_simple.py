@@ -18,7 +18,56 @@ from ._base import LanePredictor, check_start
 __all__ = ["HoldPredictor", "LinearPredictor"]
 
 
-class HoldPredictor(LanePredictor):
+class _Extrapolator(LanePredictor):
+    """Hold and linear extrapolation: one lane per field, one compiled tick (``_simple_kernel._tick``)."""
+
+    drift_var_per_s: float | tuple[float, ...]
+
+    def _horizon(self, owner: str) -> float:
+        raise NotImplementedError
+
+    def reset(self, y0: np.ndarray, t0_s: float) -> None:
+        from . import _simple_kernel as sk
+
+        owner = type(self).__name__
+        check_name(owner, self.name)
+        values, t0 = check_start(owner, y0, t0_s)
+        horizon = self._horizon(owner)
+        self._drift = np.array(per_field(owner, "drift_var_per_s", self.drift_var_per_s, len(values), "non_negative"))
+        lanes = np.zeros((len(values), sk.LANE))
+        lanes[:, sk.L_Y2] = values
+        lanes[:, sk.L_T2] = t0
+        lanes[:, sk.L_HORIZON] = horizon
+        self._start(sk.extrapolate_step, np.array([t0]), lanes)
+
+    @property
+    def cov(self) -> np.ndarray:
+        from ._simple_kernel import L_T2
+
+        hdr, lanes = self._checked_state()
+        return np.diag(self._drift * (hdr[0] - lanes[:, L_T2]))
+
+    @property
+    def accepted_fields(self) -> np.ndarray:
+        from ._simple_kernel import L_ACC
+
+        return self._checked_state()[1][:, L_ACC] != 0.0
+
+    def _batch_key(self) -> tuple[object, ...]:
+        return ("extrapolate",)
+
+    @classmethod
+    def _batch_run(
+        cls, key: tuple[object, ...], specs: np.ndarray, values: np.ndarray, arrived: np.ndarray, t: np.ndarray
+    ) -> np.ndarray:
+        from ._simple_kernel import extrapolate_lanes
+
+        lanes, vals, out = cls._as_lanes(specs, values, arrived)
+        extrapolate_lanes(lanes, vals, np.ascontiguousarray(t, dtype=np.float64), out)
+        return out.T
+
+
+class HoldPredictor(_Extrapolator):
     """Zero-order hold: render the last accepted value of each field.
 
     Parameters
@@ -32,54 +81,19 @@ class HoldPredictor(LanePredictor):
     -----
     ``cov`` is ``diag(drift_var_per_s * age_s)`` where ``age_s`` is the time
     since the field's last accepted value (a random-walk model of the signal;
-    zero for an accepted field, and always zero with the default).  The rule
-    itself is :func:`telesurg.predict._simple_kernel._hold_tick`.
+    zero for an accepted field, and always zero with the default).  The hold
+    is linear extrapolation with a zero horizon (one compiled tick).
     """
 
     def __init__(self, drift_var_per_s: float | tuple[float, ...] = 0.0, name: str = "hold") -> None:
         self.drift_var_per_s = drift_var_per_s
         self.name = name
 
-    def reset(self, y0: np.ndarray, t0_s: float) -> None:
-        from . import _simple_kernel as sk
-
-        owner = type(self).__name__
-        check_name(owner, self.name)
-        values, t0 = check_start(owner, y0, t0_s)
-        self._drift = np.array(per_field(owner, "drift_var_per_s", self.drift_var_per_s, len(values), "non_negative"))
-        lanes = np.zeros((len(values), sk.HOLD_LANE))
-        lanes[:, sk.H_VALUE] = values
-        lanes[:, sk.H_TIME] = t0
-        self._start(sk.hold_step, np.array([t0]), lanes)
-
-    @property
-    def cov(self) -> np.ndarray:
-        from ._simple_kernel import H_TIME
-
-        hdr, lanes = self._checked_state()
-        return np.diag(self._drift * (hdr[0] - lanes[:, H_TIME]))
-
-    @property
-    def accepted_fields(self) -> np.ndarray:
-        from ._simple_kernel import H_ACC
-
-        return self._checked_state()[1][:, H_ACC] != 0.0
-
-    def _batch_key(self) -> tuple[object, ...]:
-        return ("hold",)
-
-    @classmethod
-    def _batch_run(
-        cls, key: tuple[object, ...], specs: np.ndarray, values: np.ndarray, arrived: np.ndarray, t: np.ndarray
-    ) -> np.ndarray:
-        from ._simple_kernel import hold_lanes
-
-        lanes, vals, out = cls._as_lanes(specs, values, arrived)
-        hold_lanes(lanes, vals, np.ascontiguousarray(t, dtype=np.float64), out)
-        return out.T
+    def _horizon(self, owner: str) -> float:
+        return 0.0
 
 
-class LinearPredictor(LanePredictor):
+class LinearPredictor(_Extrapolator):
     """Linear extrapolation from the last two accepted values of each field.
 
     The slope is ``(y2 - y1) / (t2 - t1)`` over the two newest accepted values
@@ -99,7 +113,6 @@ class LinearPredictor(LanePredictor):
     Notes
     -----
     ``cov`` is ``diag(drift_var_per_s * age_s)`` as for :class:`HoldPredictor`.
-    The rule itself is :func:`telesurg.predict._simple_kernel._linear_tick`.
     """
 
     def __init__(
@@ -112,42 +125,5 @@ class LinearPredictor(LanePredictor):
         self.drift_var_per_s = drift_var_per_s
         self.name = name
 
-    def reset(self, y0: np.ndarray, t0_s: float) -> None:
-        from . import _simple_kernel as sk
-
-        owner = type(self).__name__
-        check_name(owner, self.name)
-        values, t0 = check_start(owner, y0, t0_s)
-        horizon = math.inf if self.horizon_s is None else positive(owner, "horizon_s", self.horizon_s)
-        self._drift = np.array(per_field(owner, "drift_var_per_s", self.drift_var_per_s, len(values), "non_negative"))
-        lanes = np.zeros((len(values), sk.LINEAR_LANE))
-        lanes[:, sk.L_Y2] = values
-        lanes[:, sk.L_T2] = t0
-        lanes[:, sk.L_HORIZON] = horizon
-        self._start(sk.linear_step, np.array([t0]), lanes)
-
-    @property
-    def cov(self) -> np.ndarray:
-        from ._simple_kernel import L_T2
-
-        hdr, lanes = self._checked_state()
-        return np.diag(self._drift * (hdr[0] - lanes[:, L_T2]))
-
-    @property
-    def accepted_fields(self) -> np.ndarray:
-        from ._simple_kernel import L_ACC
-
-        return self._checked_state()[1][:, L_ACC] != 0.0
-
-    def _batch_key(self) -> tuple[object, ...]:
-        return ("linear",)
-
-    @classmethod
-    def _batch_run(
-        cls, key: tuple[object, ...], specs: np.ndarray, values: np.ndarray, arrived: np.ndarray, t: np.ndarray
-    ) -> np.ndarray:
-        from ._simple_kernel import linear_lanes
-
-        lanes, vals, out = cls._as_lanes(specs, values, arrived)
-        linear_lanes(lanes, vals, np.ascontiguousarray(t, dtype=np.float64), out)
-        return out.T
+    def _horizon(self, owner: str) -> float:
+        return math.inf if self.horizon_s is None else positive(owner, "horizon_s", self.horizon_s)
