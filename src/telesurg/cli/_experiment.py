@@ -163,9 +163,11 @@ def _print_transmission(s: dict[str, Any]) -> None:
 
     ac = s.get("average_case")
     if ac:
+        paper = ac["paper"]
         _err.print(f"average case ({100 * ac['error']:g}% {ac['mode']} errors, {100 * ac['loss']:g}% loss): PED vs "
                    f"paper-style EKF {_pct(ac.get('position_improvement_vs_ekf'))} position, "
-                   f"{_pct(ac.get('force_improvement_vs_ekf'))} force (paper: 58.8%, 42.6%)")
+                   f"{_pct(ac.get('force_improvement_vs_ekf'))} force (paper: "
+                   f"{_pct(paper['position_improvement_vs_ekf'])}, {_pct(paper['force_improvement_vs_ekf'])})")
     cfg = s["config"]
     t = Table("loss model", "mode", "error", "force ekf", "force gated", "force PED", "pos ekf", "pos gated", "pos PED",
               title=f"RMS at {100 * cfg['average_loss']:g}% loss (N, mm), mean of {s['n_seeds']} seeds")
@@ -267,7 +269,18 @@ def replay(
 
 
 def register_experiment_commands(app: typer.Typer) -> None:
-    """Add ``experiment …`` and ``replay`` to the ``telesurg`` app."""
+    """Add ``experiment …`` and ``replay`` to the ``telesurg`` app.
+
+    Parameters
+    ----------
+    app : typer.Typer
+        The main app.
+
+    Notes
+    -----
+    The commands' own docstrings are their ``--help`` texts (typer), so they
+    carry no numpydoc sections; each option documents itself.
+    """
     app.add_typer(experiment_app, name="experiment")
     app.command("replay")(replay)
 from telesurg.cli import _study_cli  # noqa: E402,F401 - registers "experiment assistance" on experiment_app

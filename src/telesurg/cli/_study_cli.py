@@ -94,7 +94,13 @@ def _print(result: Any, summary: dict[str, Any]) -> None:
 
 
 def register(app: typer.Typer) -> None:
-    """Add the ``assistance`` command to a typer app (an ``experiment`` group)."""
+    """Add the ``assistance`` command to a typer app.
+
+    Parameters
+    ----------
+    app : typer.Typer
+        An ``experiment`` group.
+    """
     app.command("assistance")(assistance)
 
 

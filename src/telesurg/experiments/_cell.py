@@ -92,7 +92,13 @@ class Cell:
         return self.mode
 
     def to_dict(self) -> dict[str, object]:
-        """The cell's fields, as the result tables' first columns."""
+        """The cell's fields, as the result tables' first columns.
+
+        Returns
+        -------
+        dict
+            ``error``, ``loss``, ``mode``, ``loss_model``, ``delay_ms``, ``jitter``.
+        """
         return {"error": self.error, "loss": self.loss, "mode": self.mode, "loss_model": self.loss_model,
                 "delay_ms": self.delay_ms, "jitter": self.jitter}
 
@@ -164,7 +170,17 @@ def with_handshake(imp: ImpairedStream, truth: np.ndarray) -> ImpairedStream:
 
 
 def impair_with_handshake(config: ChannelConfig) -> Callable[[np.ndarray, np.random.Generator], ImpairedStream]:
-    """``impair_fn(stream, rng)`` for :func:`telesurg.predict.tune`: the channel ``config``, then the handshake."""
+    """The impairment :func:`telesurg.predict.tune` applies to its training streams: ``config``, then the handshake.
+
+    Parameters
+    ----------
+    config : ChannelConfig
+
+    Returns
+    -------
+    callable
+        ``impair_fn(stream, rng) -> ImpairedStream``.
+    """
 
     def impair_fn(stream: np.ndarray, rng: np.random.Generator) -> ImpairedStream:
         return with_handshake(impair(stream, config, rng), stream)

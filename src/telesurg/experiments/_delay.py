@@ -85,26 +85,72 @@ class DelayConfig:
 
     @classmethod
     def smoke(cls) -> DelayConfig:
-        """A few seconds: 2 seeds, delays 0 and 50 ms, expert trajectories only."""
+        """The tests' configuration (seconds): 2 seeds, delays 0 and 50 ms, expert trajectories only.
+
+        Returns
+        -------
+        DelayConfig
+        """
         return cls(delays_ms=(0.0, 50.0), seeds=2, n_demos=4, kmax=3, tuning="smoke", operators=("expert",))
 
     def protocol(self, base_seed: int) -> Protocol:
+        """The shared protocol of these settings.
+
+        Parameters
+        ----------
+        base_seed : int
+
+        Returns
+        -------
+        Protocol
+            Baselines tuned without corruption (mode ``"none"``).
+        """
         return Protocol(base_seed=base_seed, n_demos=self.n_demos, kmax=self.kmax, predictors=self.predictors,
                         operators=self.operators, streams=self.streams, tuning=self.tuning, modes=("none",),
                         delay_cap_s=self.delay_cap_s)
 
     def cells(self, operator: str = "expert") -> tuple[Cell, ...]:
-        """One cell per delay."""
+        """One cell per delay (the same for both operators).
+
+        Parameters
+        ----------
+        operator : {"expert", "novice"}, default "expert"
+
+        Returns
+        -------
+        tuple of Cell
+            Bernoulli loss at ``loss``, no corruption, jitter only with a delay.
+        """
         return tuple(Cell(0.0, self.loss, "none", "bernoulli", delay_ms=d, jitter=self.jitter if d else 0.0)
                      for d in self.delays_ms)
 
     def to_dict(self) -> dict[str, Any]:
-        """The settings as JSON-ready values (tuples as lists)."""
+        """The settings as JSON-ready values.
+
+        Returns
+        -------
+        dict
+            Field name -> value, tuples as lists.
+        """
         return config_to_dict(self)
 
     @classmethod
     def from_dict(cls, d: Mapping[str, Any]) -> DelayConfig:
-        """Settings saved with :meth:`to_dict` (an unknown key is an error)."""
+        """Settings saved with :meth:`to_dict`.
+
+        Parameters
+        ----------
+        d : mapping
+
+        Returns
+        -------
+        DelayConfig
+
+        Raises
+        ------
+        ConfigError
+            On an unknown key or an invalid value.
+        """
         return config_from_dict(cls, d)
 
 
@@ -122,7 +168,18 @@ class DelayResult(SweepResultMixin):
     source: dict[str, Any] = field(default_factory=dict)
 
     def to_dict(self, *, raw: bool = True) -> dict[str, Any]:
-        """``{"cells": [{"delay_ms", "jitter", "position_rms_mm": {...}, ...}], "novice": {...}, ...}``."""
+        """The result as JSON.
+
+        Parameters
+        ----------
+        raw : bool, default True
+            Include the raw per-seed scores (needed by :meth:`from_dict`).
+
+        Returns
+        -------
+        dict
+            ``{"cells": [{"delay_ms", "jitter", "position_rms_mm": {...}, ...}], "novice": {...}, ...}``.
+        """
         out: dict[str, Any] = {
             **self._json_head("delay"),
             "scored_against": "current truth (the value being sent at the receive tick)",
@@ -135,6 +192,21 @@ class DelayResult(SweepResultMixin):
 
     @classmethod
     def from_dict(cls, d: Mapping[str, Any]) -> DelayResult:
+        """Rebuild a result saved with ``to_dict(raw=True)``.
+
+        Parameters
+        ----------
+        d : mapping
+
+        Returns
+        -------
+        DelayResult
+
+        Raises
+        ------
+        ConfigError
+            If ``d`` is not a saved delay result with raw scores.
+        """
         return cls(config=DelayConfig.from_dict(d["config"]), **run_record_from_dict(d, "delay"))
 
 
@@ -147,7 +219,27 @@ def run(
     executor: Executor | None = None,
     progress: ProgressFn | None = None,
 ) -> DelayResult:
-    """Run the delay sweep (arguments as for :func:`telesurg.experiments.run_transmission`)."""
+    """Run the delay sweep.
+
+    Parameters
+    ----------
+    config : DelayConfig
+    rng : numpy.random.Generator or int
+        The base seed of the randomness scheme.
+    demos, model, executor, progress
+        As for :func:`telesurg.experiments.run_transmission`.
+
+    Returns
+    -------
+    DelayResult
+
+    Raises
+    ------
+    ConfigError
+        On an invalid configuration or argument.
+    DataError
+        On unusable demonstrations, or a leak.
+    """
     if not isinstance(config, DelayConfig):
         raise ConfigError(f"config must be a DelayConfig, got {type(config).__name__}")
     sw = run_sweep(config, rng, demos=demos, model=model, executor=executor, progress=progress)

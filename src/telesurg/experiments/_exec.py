@@ -38,13 +38,30 @@ Progress = Callable[[int, int], None]
 class Executor(Protocol):
     """Anything with ``map(fn, items, on_done=None) -> list`` (results in item order)."""
 
-    def map(self, fn: Callable[[T], R], items: Sequence[T], on_done: Progress | None = None) -> list[R]: ...
+    def map(self, fn: Callable[[T], R], items: Sequence[T], on_done: Progress | None = None) -> list[R]:
+        """``[fn(item) for item in items]``, in item order, however the calls are spread.
+
+        Parameters
+        ----------
+        fn : callable
+            A top-level (picklable) function of one item.
+        items : sequence
+        on_done : callable, optional
+            ``on_done(n_done, n_total)`` after each finished call.
+
+        Returns
+        -------
+        list
+            The results, in item order.
+        """
+        ...
 
 
 class SerialExecutor:
     """Run tasks one after another in this process."""
 
     def map(self, fn: Callable[[T], R], items: Sequence[T], on_done: Progress | None = None) -> list[R]:
+        """See :meth:`Executor.map`."""
         out = []
         for i, item in enumerate(items):
             out.append(fn(item))
@@ -69,6 +86,13 @@ class ProcessExecutor:
         self.workers = workers
 
     def map(self, fn: Callable[[T], R], items: Sequence[T], on_done: Progress | None = None) -> list[R]:
+        """See :meth:`Executor.map`; a failed task (or Ctrl-C) cancels the rest and raises.
+
+        Raises
+        ------
+        ConfigError
+            If ``workers`` is not an integer >= 1.
+        """
         integer("ProcessExecutor", "workers", self.workers, 1)
         if not items:
             return []
@@ -109,6 +133,13 @@ class DaskExecutor:
         self.address = address
 
     def map(self, fn: Callable[[T], R], items: Sequence[T], on_done: Progress | None = None) -> list[R]:
+        """See :meth:`Executor.map`.
+
+        Raises
+        ------
+        ConfigError
+            Without ``dask[distributed]``, on a bad address or when the scheduler cannot be reached.
+        """
         try:
             import distributed
         except ImportError as exc:  # pragma: no cover - the extra is installed in the test environment
@@ -152,6 +183,15 @@ def make_executor(
         Local worker processes; ``None`` or 1 runs serially.
     dask_address : str or None
         A Dask scheduler address; takes precedence over ``workers``.
+
+    Returns
+    -------
+    SerialExecutor, ProcessExecutor or DaskExecutor
+
+    Raises
+    ------
+    ConfigError
+        If ``workers`` is not an integer >= 1.
     """
     if dask_address:
         return DaskExecutor(dask_address)

@@ -80,7 +80,17 @@ DAMPING_TOLERANCE = 0.02
 
 
 def fixed_setting(grid: Grid) -> dict[str, Any] | None:
-    """The grid's only setting when every parameter has one value (nothing to tune), else ``None``."""
+    """The grid's only setting, when there is nothing to tune.
+
+    Parameters
+    ----------
+    grid : Grid
+
+    Returns
+    -------
+    dict or None
+        ``parameter -> value`` when every parameter has one value, else ``None``.
+    """
     if all(len(v) == 1 for v in grid.values()):
         return {k: v[0] for k, v in grid.items()}
     return None

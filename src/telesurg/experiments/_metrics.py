@@ -41,14 +41,38 @@ DROP_WINDOW = 5
 
 
 def rms(rec: np.ndarray, truth: np.ndarray) -> float:
-    """Pooled RMS error (``inf`` if it overflows)."""
+    """Pooled RMS error over every tick and field.
+
+    Parameters
+    ----------
+    rec, truth : ndarray, shape (n, d)
+        Rendered and sent values (mm or N).
+
+    Returns
+    -------
+    float
+        The RMS error, ``inf`` if it overflows (a rendered ``1e38``).
+    """
     with np.errstate(over="ignore", invalid="ignore"):
         v = float(np.sqrt(np.mean(np.square(rec - truth))))
     return v if math.isfinite(v) else math.inf
 
 
 def puncture_mask(n: int, breakthroughs: Sequence[Breakthrough], half_width: int) -> np.ndarray:
-    """Ticks within ``half_width`` samples of a breakthrough's drop sample, shape (n,) bool."""
+    """Ticks within ``half_width`` samples of a breakthrough's drop sample.
+
+    Parameters
+    ----------
+    n : int
+        Stream length, samples.
+    breakthroughs : sequence of Breakthrough
+    half_width : int
+        Half-width of each window, samples.
+
+    Returns
+    -------
+    ndarray of bool, shape (n,)
+    """
     mask = np.zeros(n, dtype=bool)
     for b in breakthroughs:
         mask[max(0, b.index - half_width) : min(n, b.index + half_width + 1)] = True
@@ -56,14 +80,40 @@ def puncture_mask(n: int, breakthroughs: Sequence[Breakthrough], half_width: int
 
 
 def puncture_rms(rec: np.ndarray, truth: np.ndarray, mask: np.ndarray) -> float:
-    """RMS error over the masked ticks (NaN when the stream has no breakthrough)."""
+    """RMS error over the masked ticks.
+
+    Parameters
+    ----------
+    rec, truth : ndarray, shape (n, d)
+    mask : ndarray of bool, shape (n,)
+        From :func:`puncture_mask`.
+
+    Returns
+    -------
+    float
+        NaN when the mask is empty (the stream has no breakthrough).
+    """
     if not mask.any():
         return math.nan
     return rms(rec[mask], truth[mask])
 
 
 def breakthrough_delays(rec_fz: np.ndarray, breakthroughs: Sequence[Breakthrough], cap: int) -> np.ndarray:
-    """Rendering delay of each breakthrough, in samples (``inf`` when not shown within ``cap``)."""
+    """Rendering delay of each breakthrough (see the module notes).
+
+    Parameters
+    ----------
+    rec_fz : ndarray, shape (n,)
+        Rendered axial force, N.
+    breakthroughs : sequence of Breakthrough
+    cap : int
+        Longest delay searched, samples.
+
+    Returns
+    -------
+    ndarray, shape (len(breakthroughs),)
+        Delay in samples (1 is the minimum), ``inf`` when not shown within ``cap``.
+    """
     out = np.full(len(breakthroughs), math.inf)
     for i, b in enumerate(breakthroughs):
         half = b.before_N - b.drop_N / 2.0
@@ -75,7 +125,20 @@ def breakthrough_delays(rec_fz: np.ndarray, breakthroughs: Sequence[Breakthrough
 
 
 def drop_threshold_N(training_drops_N: np.ndarray, fallback_N: float = 10.0) -> float:
-    """Half the median training breakthrough drop (``fallback_N`` if there is none)."""
+    """The false-drop threshold: half the median training breakthrough drop.
+
+    Parameters
+    ----------
+    training_drops_N : array_like
+        The training set's breakthrough drops, N (non-finite and non-positive values are ignored).
+    fallback_N : float, default 10
+        The threshold when there is no usable drop.
+
+    Returns
+    -------
+    float
+        Threshold, N.
+    """
     d = np.asarray(training_drops_N, dtype=np.float64)
     d = d[np.isfinite(d) & (d > 0)]
     return 0.5 * float(np.median(d)) if d.size else fallback_N
@@ -88,7 +151,20 @@ def _recent_max(x: np.ndarray, w: int) -> np.ndarray:
 
 
 def false_drops(rec_fz: np.ndarray, truth_fz: np.ndarray, threshold_N: float) -> int:
-    """Number of rendered drops the truth did not make (see the module notes)."""
+    """Number of rendered drops the truth did not make (see the module notes).
+
+    Parameters
+    ----------
+    rec_fz, truth_fz : ndarray, shape (n,)
+        Rendered and true axial force, N.
+    threshold_N : float
+        From :func:`drop_threshold_N`.
+
+    Returns
+    -------
+    int
+        Runs of consecutive samples that meet the false-drop condition.
+    """
     if rec_fz.size < 2:
         return 0
     with np.errstate(over="ignore", invalid="ignore"):

@@ -156,11 +156,21 @@ class AssistanceConfig:
 
     @classmethod
     def smoke(cls) -> AssistanceConfig:
-        """A small end-to-end configuration for tests: 6 participants x 2 trials."""
+        """A small end-to-end configuration for tests: 6 participants x 2 trials.
+
+        Returns
+        -------
+        AssistanceConfig
+        """
         return cls(participants=6, trials=2, n_expert_demos=8)
 
     def to_dict(self) -> dict[str, Any]:
-        """JSON-able summary."""
+        """The settings as JSON (the expert model and the loop configuration summarised).
+
+        Returns
+        -------
+        dict
+        """
         return {
             "participants": self.participants,
             "trials": self.trials,

@@ -71,10 +71,15 @@ def replay_cell(
     jitter: float = 0.1,
     seed: int = 0,
 ) -> Cell:
-    """The channel a replay with these arguments runs, after checking them (arguments as for :func:`replay`).
+    """The channel a replay with these arguments runs, after checking them.
 
     The command line calls it before it reads any file.  The messages name
     the command line's options (``--loss``, ``--burst-ms``, ...).
+
+    Parameters
+    ----------
+    loss, error, mode, burst_ms, delay_ms, jitter, seed
+        As for :func:`replay`.
 
     Returns
     -------

@@ -51,7 +51,14 @@ class RawScores:
     period_s: float
 
     def to_dict(self) -> dict[str, Any]:
-        """JSON-ready (non-finite numbers as ``None``: a ``None`` delay is a breakthrough never shown)."""
+        """The scores as JSON-ready nested lists.
+
+        Returns
+        -------
+        dict
+            The attributes by name; non-finite numbers as ``None`` (a
+            ``None`` delay is a breakthrough never shown).
+        """
         return {
             "rms": _nested(self.rms), "puncture_rms": _nested(self.puncture_rms),
             "false_drops": _nested(self.false_drops), "delay_samples": [_nested(d) for d in self.delay_samples],
@@ -61,6 +68,21 @@ class RawScores:
 
     @classmethod
     def from_dict(cls, d: Mapping[str, Any]) -> RawScores:
+        """Scores saved with :meth:`to_dict` (``None`` back to ``inf`` or NaN as each score means it).
+
+        Parameters
+        ----------
+        d : mapping
+
+        Returns
+        -------
+        RawScores
+
+        Raises
+        ------
+        ConfigError
+            On a missing key or a malformed value.
+        """
         try:
             return cls(
                 rms=_array(d["rms"], math.inf), puncture_rms=_array(d["puncture_rms"], math.nan),
@@ -91,7 +113,25 @@ def _array(x: Any, missing: float) -> np.ndarray:
 
 
 def collect(outputs: Sequence[CellsOutput], n_seeds: int, period_s: float) -> RawScores:
-    """Stack the cell outputs of one (operator, kind), one per seed, in seed order."""
+    """Stack the cell outputs of one (operator, kind), one per seed, in seed order.
+
+    Parameters
+    ----------
+    outputs : sequence of CellsOutput
+        One per seed, in any order.
+    n_seeds : int
+    period_s : float
+        The stream's sample period, seconds.
+
+    Returns
+    -------
+    RawScores
+
+    Raises
+    ------
+    ConfigError
+        Unless there is exactly one output per seed ``0..n_seeds-1``.
+    """
     outs = sorted(outputs, key=lambda o: o.replicate)
     if [o.replicate for o in outs] != list(range(n_seeds)):
         raise ConfigError(f"expected one output per seed 0..{n_seeds - 1}, got {[o.replicate for o in outs]}")
@@ -127,7 +167,27 @@ def _diff(a: np.ndarray, b: np.ndarray) -> dict[str, Any]:
 def summarise_cell(
     cell: Cell, c: int, raw: Mapping[str, RawScores], predictors: Sequence[str]
 ) -> dict[str, Any]:
-    """One row of the cell table: every metric of every predictor with CIs (see the module notes)."""
+    """One row of the cell table: every metric of every predictor with its confidence interval.
+
+    Parameters
+    ----------
+    cell : Cell
+    c : int
+        The cell's index in the grid.
+    raw : mapping
+        ``kind -> RawScores`` of one operator.
+    predictors : sequence of str
+        The predictors' order in the scores (it includes the reference).
+
+    Returns
+    -------
+    dict
+        The cell's fields, then per stream kind ``<kind>_rms_<unit>`` (mean and
+        CI per predictor), ``<kind>_diff_vs_<reference>_<unit>`` (paired
+        differences), the same two for the puncture windows, and for the
+        force stream ``breakthrough_delay_ms`` and ``false_drops_per_stream``;
+        last, the realised loss and error rates.
+    """
     ref = list(predictors).index(REFERENCE)
     out: dict[str, Any] = cell.to_dict()
     realised: dict[str, Any] = {}
@@ -168,7 +228,18 @@ def _nan_none(x: float) -> float | None:
 
 
 def tuned_summary(tuned: Sequence[Mapping[str, Any]]) -> dict[str, Any]:
-    """Tuned values per stream kind, mode and predictor: each seed's, and the most common setting."""
+    """Tuned values per stream kind, mode and predictor: each seed's, and the most common setting.
+
+    Parameters
+    ----------
+    tuned : sequence of mapping
+        Per seed, ``kind -> mode -> predictor -> {"params", "rms"}``.
+
+    Returns
+    -------
+    dict
+        ``kind -> mode -> predictor -> {"per_seed", "rms_per_seed", "most_common", "most_common_seeds"}``.
+    """
     out: dict[str, Any] = {}
     for seed_tuned in tuned:
         for kind, modes in seed_tuned.items():
@@ -189,7 +260,19 @@ def tuned_summary(tuned: Sequence[Mapping[str, Any]]) -> dict[str, Any]:
 
 
 def tuned_from_summary(summary: Mapping[str, Any], n_seeds: int) -> list[dict[str, Any]]:
-    """Inverse of :func:`tuned_summary`: one ``kind -> mode -> predictor -> {"params", "rms"}`` per seed."""
+    """Inverse of :func:`tuned_summary`.
+
+    Parameters
+    ----------
+    summary : mapping
+        As :func:`tuned_summary` returns it.
+    n_seeds : int
+
+    Returns
+    -------
+    list of dict
+        One ``kind -> mode -> predictor -> {"params", "rms"}`` per seed.
+    """
     tuned: list[dict[str, Any]] = [{} for _ in range(n_seeds)]
     for kind, modes in summary.items():
         for mode, preds in modes.items():
@@ -200,7 +283,21 @@ def tuned_from_summary(summary: Mapping[str, Any], n_seeds: int) -> list[dict[st
 
 
 def run_record(result: Any, *, raw: bool) -> dict[str, Any]:
-    """The part of a sweep result's JSON that every experiment shares: tuning, leakage, timing, source, raw scores."""
+    """The part of a sweep result's JSON that every experiment shares.
+
+    Parameters
+    ----------
+    result : TransmissionResult or DelayResult
+    raw : bool
+        Include the raw per-seed scores (needed to rebuild the result).
+
+    Returns
+    -------
+    dict
+        ``tuned`` (:func:`tuned_summary`), ``leakage``, ``drop_threshold_N``
+        (when the result has it), ``seconds``, ``source`` and, with ``raw``,
+        ``raw``.
+    """
     out: dict[str, Any] = {"tuned": tuned_summary(result.tuned), "leakage": result.leakage}
     if hasattr(result, "drop_threshold_N"):
         out["drop_threshold_N"] = result.drop_threshold_N
@@ -212,7 +309,25 @@ def run_record(result: Any, *, raw: bool) -> dict[str, Any]:
 
 
 def run_record_from_dict(d: Mapping[str, Any], experiment: str) -> dict[str, Any]:
-    """Keyword arguments shared by the result classes' ``from_dict`` (everything but ``config``)."""
+    """Keyword arguments shared by the result classes' ``from_dict`` (everything but ``config``).
+
+    Parameters
+    ----------
+    d : mapping
+        A result saved with ``to_dict(raw=True)``.
+    experiment : {"transmission", "delay"}
+        The experiment it must be.
+
+    Returns
+    -------
+    dict
+        ``base_seed``, ``n_seeds``, ``raw``, ``tuned``, ``leakage``, ``seconds`` and ``source``.
+
+    Raises
+    ------
+    ConfigError
+        If ``d`` is not a saved result of that experiment with raw scores.
+    """
     if d.get("experiment") != experiment or "raw" not in d:
         raise ConfigError(f"not a saved {experiment} result with raw scores ('experiment', 'raw' keys)")
     n_seeds = int(d["n_seeds"])
@@ -239,7 +354,18 @@ class SweepResultMixin:
         return predictors
 
     def summary(self, operator: str = "expert") -> list[dict[str, Any]]:
-        """The cell table of one operator (``[]`` if it was not streamed); see DESIGN.md's result JSON."""
+        """The cell table of one operator (see DESIGN.md's result JSON).
+
+        Parameters
+        ----------
+        operator : {"expert", "novice"}, default "expert"
+
+        Returns
+        -------
+        list of dict
+            One :func:`summarise_cell` row per cell of the operator's grid
+            (``[]`` if the operator was not streamed).
+        """
         if operator not in self.raw:
             return []
         return [summarise_cell(cell, c, self.raw[operator], self.predictors)

@@ -55,7 +55,13 @@ class MeanCI:
     n: int
 
     def to_dict(self) -> dict[str, object]:
-        """``{"mean": m, "ci95": [lo, hi]}`` (non-finite numbers as ``None``)."""
+        """The interval as JSON.
+
+        Returns
+        -------
+        dict
+            ``{"mean": m, "ci95": [lo, hi]}`` (non-finite numbers as ``None``).
+        """
         return {"mean": _num(self.mean), "ci95": [_num(self.lo), _num(self.hi)]}
 
 
@@ -87,7 +93,13 @@ class PairedDifference:
         return bool(self.diff.hi < 0.0 or self.diff.lo > 0.0)
 
     def to_dict(self) -> dict[str, object]:
-        """``{"mean", "ci95", "relative", "wins", "n"}`` (non-finite as ``None``)."""
+        """The comparison as JSON.
+
+        Returns
+        -------
+        dict
+            ``{"mean", "ci95", "relative", "wins", "n"}`` (non-finite numbers as ``None``).
+        """
         return {**self.diff.to_dict(), "relative": _num(self.relative), "wins": self.wins, "n": self.n}
 
 

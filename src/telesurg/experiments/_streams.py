@@ -119,7 +119,17 @@ class Stream:
 
 
 def demo_fingerprint(demo: Demonstration) -> str:
-    """SHA-256 (hex, first 16 digits) of a demonstration's samples: equal data, equal print."""
+    """A content fingerprint of a demonstration's samples: equal data, equal print (whatever the id).
+
+    Parameters
+    ----------
+    demo : Demonstration
+
+    Returns
+    -------
+    str
+        The first 16 hex digits of the SHA-256 of its time, position, force and torque samples (float64).
+    """
     h = hashlib.sha256()
     for arr in (demo.t_s, demo.position_mm, demo.force_N, demo.torque_Nm):
         h.update(np.ascontiguousarray(arr, dtype=np.float64).tobytes())

@@ -109,8 +109,12 @@ class AssistanceResult:
     def agreement(self) -> dict[str, dict[str, dict[str, Any]]]:
         """Direction of every effect against the paper's Table 1.
 
-        ``agreement[metric][pair]`` = ``{"ours_mm_or_N": d, "paper": d, "agrees": bool}``
-        with ``d`` = mean(first) - mean(second) of the pair (e.g. ``HA_vs_NA``).
+        Returns
+        -------
+        dict
+            ``agreement[metric][pair]`` = ``{"ours": d, "paper": d, "agrees": bool}``
+            with ``d`` = mean(first) - mean(second) of the pair (e.g. ``HA_vs_NA``),
+            in mm or N.
         """
         out: dict[str, dict[str, dict[str, Any]]] = {}
         for metric, key in METRICS.items():
@@ -124,7 +128,14 @@ class AssistanceResult:
         return out
 
     def table1(self) -> list[dict[str, Any]]:
-        """Table 1 rows: metric, ours and the paper's mean per group, overall exact p."""
+        """Table 1: group means and the overall test, ours next to the paper's.
+
+        Returns
+        -------
+        list of dict
+            One row per metric: ``metric``, ``unit``, ``<group>`` and
+            ``<group>_paper`` means, ``p`` (exact, participant means) and ``p_paper``.
+        """
         rows = []
         for metric, key in METRICS.items():
             row: dict[str, Any] = {"metric": metric, "unit": key.split("_")[1]}
@@ -137,7 +148,13 @@ class AssistanceResult:
         return rows
 
     def table2(self) -> list[dict[str, Any]]:
-        """Table 2 rows: pair, ours and the paper's exact p per metric."""
+        """Table 2: the pairwise tests, ours next to the paper's.
+
+        Returns
+        -------
+        list of dict
+            One row per pair: ``comparison`` and, per metric, ``<metric>`` (exact p) and ``<metric>_paper``.
+        """
         rows = []
         for a, b in PAIRS:
             name = f"{a}_vs_{b}"
@@ -149,7 +166,17 @@ class AssistanceResult:
         return rows
 
     def to_dict(self) -> dict[str, Any]:
-        """DESIGN.md's ``assistance`` JSON (``means``, ``trials``, ``kruskal_wallis``) plus more keys."""
+        """The result as JSON.
+
+        Returns
+        -------
+        dict
+            DESIGN.md's ``assistance`` JSON (``means``, ``trials``,
+            ``kruskal_wallis``) plus the tests' details, the trial-level
+            chi-square p-values, participant means and summaries, the plan,
+            completion, agreement with the paper, the configuration, the model,
+            the counterfactual analysis (when run), timing and the executor.
+        """
         tests = {
             name: {m: {"H": t.statistic, "p_exact": t.pvalue, "p_chi2": t.pvalue_chi2, "n_assignments": t.n_assignments}
                    for m, t in by_metric.items()}

@@ -51,21 +51,36 @@ class SweepConfig(TypingProtocol):
     __dataclass_fields__: ClassVar[dict[str, Any]]
 
     @property
-    def seeds(self) -> int: ...
+    def seeds(self) -> int:
+        """Independent replicates."""
+        ...
 
     @property
-    def operators(self) -> tuple[str, ...]: ...
+    def operators(self) -> tuple[str, ...]:
+        """Which held-out trajectories are streamed."""
+        ...
 
-    def protocol(self, base_seed: int) -> Protocol: ...
+    def protocol(self, base_seed: int) -> Protocol:
+        """The protocol every seed shares."""
+        ...
 
-    def cells(self, operator: str = "expert") -> tuple[Cell, ...]: ...
+    def cells(self, operator: str = "expert") -> tuple[Cell, ...]:
+        """One operator's grid."""
+        ...
 
 
 C = TypeVar("C", bound=SweepConfig)
 
 
 def tuples_from_lists(config: Any, names: tuple[str, ...]) -> None:
-    """Turn the list-valued fields ``names`` of a frozen dataclass into tuples, in place (in ``__post_init__``)."""
+    """Turn the list-valued fields of a frozen dataclass into tuples, in place (call it in ``__post_init__``).
+
+    Parameters
+    ----------
+    config : dataclass instance
+    names : tuple of str
+        The tuple-typed fields.
+    """
     for name in names:
         v = getattr(config, name)
         if isinstance(v, list):
@@ -73,12 +88,33 @@ def tuples_from_lists(config: Any, names: tuple[str, ...]) -> None:
 
 
 def config_to_dict(config: Any) -> dict[str, Any]:
-    """A configuration dataclass as JSON-ready values (tuples as lists)."""
+    """A configuration dataclass as JSON-ready values.
+
+    Parameters
+    ----------
+    config : dataclass instance
+
+    Returns
+    -------
+    dict
+        Field name -> value, tuples as lists.
+    """
     return {k: list(v) if isinstance(v, tuple) else v for k, v in asdict(config).items()}
 
 
 def config_from_dict(cls: type[C], d: Mapping[str, Any]) -> C:
-    """Rebuild a configuration saved with :func:`config_to_dict` (lists back to tuples).
+    """Rebuild a configuration saved with :func:`config_to_dict`.
+
+    Parameters
+    ----------
+    cls : type
+        The configuration class.
+    d : mapping
+        Field name -> value (lists become tuples).
+
+    Returns
+    -------
+    An instance of ``cls``, validated by it.
 
     Raises
     ------
@@ -103,7 +139,13 @@ class SweepOutput:
 
 
 def code_fingerprint() -> dict[str, str]:
-    """SHA-256 (first 16 hex digits) of the predictor sources a result was computed with."""
+    """The predictor sources a result was computed with.
+
+    Returns
+    -------
+    dict
+        File name of each module of :mod:`telesurg.predict` -> SHA-256 of its source (first 16 hex digits).
+    """
     import hashlib
     from pathlib import Path
 
@@ -116,7 +158,23 @@ def code_fingerprint() -> dict[str, str]:
 
 
 def base_seed_from(rng: np.random.Generator | int) -> int:
-    """The base seed of the randomness scheme: an int as is; from a Generator, one draw of ``integers(2**63)``."""
+    """The base seed of the randomness scheme.
+
+    Parameters
+    ----------
+    rng : numpy.random.Generator or int
+        A non-negative int is taken as is; a Generator gives one draw of
+        ``integers(0, 2**63 - 1)``.
+
+    Returns
+    -------
+    int
+
+    Raises
+    ------
+    ConfigError
+        On anything else.
+    """
     if isinstance(rng, np.random.Generator):
         return int(rng.integers(0, 2**63 - 1))
     if isinstance(rng, bool) or not isinstance(rng, int | np.integer) or rng < 0:
@@ -134,7 +192,32 @@ def sweep(
     executor: Executor | None = None,
     progress: ProgressFn | None = None,
 ) -> SweepOutput:
-    """Both phases over ``n_seeds`` seeds; ``cells[operator]`` is each operator's grid."""
+    """Both phases over ``n_seeds`` seeds on one executor.
+
+    Parameters
+    ----------
+    protocol : Protocol
+    cells : mapping
+        ``operator -> grid`` (an operator with no cells is not streamed).
+    n_seeds : int
+    demos : DemoSet, optional
+        The user's demonstrations instead of synthetic ones.
+    model : ExpertModel, optional
+        A fixed model instead of one fitted per seed.
+    executor : Executor, optional
+        Default: serial.
+    progress : callable, optional
+        ``progress(done, total)`` after each finished task (both phases count).
+
+    Returns
+    -------
+    SweepOutput
+
+    Raises
+    ------
+    ConfigError
+        On an invalid protocol, ``demos`` or ``model``.
+    """
     protocol.validate()
     if demos is not None and not isinstance(demos, DemoSet):
         raise ConfigError(f"demos must be a DemoSet, got {type(demos).__name__}")
@@ -205,10 +288,20 @@ def run_sweep(
     executor: Executor | None = None,
     progress: ProgressFn | None = None,
 ) -> SweepRun[C]:
-    """Sweep ``config``'s grid for every operator over its seeds (arguments as for ``run_transmission``).
+    """Sweep ``config``'s grid for every operator over its seeds.
 
-    With ``demos`` there are at most ``len(demos)`` seeds (each holds out a
-    different demonstration).
+    Parameters
+    ----------
+    config : TransmissionConfig or DelayConfig
+    rng : numpy.random.Generator or int
+        The base seed (:func:`base_seed_from`).
+    demos, model, executor, progress
+        As for :func:`sweep`.  With ``demos`` there are at most
+        ``len(demos)`` seeds (each holds out a different demonstration).
+
+    Returns
+    -------
+    SweepRun
     """
     base = base_seed_from(rng)
     n_seeds = config.seeds if demos is None else min(config.seeds, len(demos))

@@ -145,20 +145,40 @@ class TransmissionConfig:
 
     @classmethod
     def smoke(cls) -> TransmissionConfig:
-        """A few seconds: 2 seeds, 4 demonstrations, 12 % error × 10 % loss, Bernoulli and 50 ms bursts."""
+        """The tests' configuration (seconds): 2 seeds, 4 demonstrations, 12 % error × 10 % loss, 2 loss models.
+
+        Returns
+        -------
+        TransmissionConfig
+        """
         return cls(errors=(0.12,), losses=(0.10,), modes=("bitflip",), loss_models=("bernoulli", "ge50"),
                    include_clean=False, novice_errors=(0.12,), seeds=2, n_demos=4, kmax=3, tuning="smoke",
                    headline_mode="bitflip")
 
     @classmethod
     def quick(cls) -> TransmissionConfig:
-        """About a minute on 2 cores (``telesurg demo``): 4 seeds, the 12 % column, every loss model."""
+        """The demo's configuration (``telesurg demo``): 4 seeds, the 12 % column, every loss model, expert only.
+
+        Returns
+        -------
+        TransmissionConfig
+        """
         return cls(errors=(0.12,), losses=(0.10, 0.30), modes=("bitflip", "noise"),
                    include_clean=False, novice_errors=(), seeds=4, n_demos=6, kmax=6, tuning="full",
                    operators=("expert",))
 
     def protocol(self, base_seed: int) -> Protocol:
-        """The shared protocol of these settings."""
+        """The shared protocol of these settings.
+
+        Parameters
+        ----------
+        base_seed : int
+
+        Returns
+        -------
+        Protocol
+            Tuned at the average case, once per mode of the grid (and ``"none"`` with ``include_clean``).
+        """
         modes = tuple(m for m in MODES if m in self.modes or (m == "none" and self.include_clean))
         return Protocol(base_seed=base_seed, n_demos=self.n_demos, kmax=self.kmax, predictors=self.predictors,
                         operators=self.operators, streams=self.streams, tuning=self.tuning,
@@ -166,7 +186,22 @@ class TransmissionConfig:
                         puncture_window_s=self.puncture_window_s)
 
     def cells(self, operator: str = "expert") -> tuple[Cell, ...]:
-        """The grid for one operator, in table order (loss model, mode, error, loss)."""
+        """The grid for one operator, in table order (loss model, mode, error, loss).
+
+        Parameters
+        ----------
+        operator : {"expert", "novice"}, default "expert"
+            The novice runs only the errors of ``novice_errors``.
+
+        Returns
+        -------
+        tuple of Cell
+
+        Raises
+        ------
+        ConfigError
+            On an unknown operator.
+        """
         if operator not in OPERATORS:
             raise ConfigError(f"operator must be one of {OPERATORS}, got {operator!r}")
         out: list[Cell] = []
@@ -181,12 +216,32 @@ class TransmissionConfig:
         return tuple(out)
 
     def to_dict(self) -> dict[str, Any]:
-        """The settings as JSON-ready values (tuples as lists)."""
+        """The settings as JSON-ready values.
+
+        Returns
+        -------
+        dict
+            Field name -> value, tuples as lists.
+        """
         return config_to_dict(self)
 
     @classmethod
     def from_dict(cls, d: Mapping[str, Any]) -> TransmissionConfig:
-        """Settings saved with :meth:`to_dict` (an unknown key is an error)."""
+        """Settings saved with :meth:`to_dict`.
+
+        Parameters
+        ----------
+        d : mapping
+
+        Returns
+        -------
+        TransmissionConfig
+
+        Raises
+        ------
+        ConfigError
+            On an unknown key or an invalid value.
+        """
         return config_from_dict(cls, d)
 
 
@@ -224,16 +279,51 @@ class TransmissionResult(SweepResultMixin):
     source: dict[str, Any] = field(default_factory=dict)
 
     def cells(self, operator: str = "expert") -> tuple[Cell, ...]:
-        """The grid of one operator, in table order."""
+        """The grid of one operator, in table order (:meth:`TransmissionConfig.cells`).
+
+        Parameters
+        ----------
+        operator : {"expert", "novice"}, default "expert"
+
+        Returns
+        -------
+        tuple of Cell
+        """
         return self.config.cells(operator)
 
     def find(self, operator: str = "expert", **match: Any) -> list[tuple[int, Cell]]:
-        """Cells of one operator whose attributes equal ``match`` (e.g. ``error=0.12, loss_model="ge50"``)."""
+        """Cells of one operator whose attributes equal ``match``.
+
+        Parameters
+        ----------
+        operator : {"expert", "novice"}, default "expert"
+        **match
+            Cell attributes and values, e.g. ``error=0.12, loss_model="ge50"``.
+
+        Returns
+        -------
+        list of (int, Cell)
+            Each matching cell with its index in the grid.
+        """
         return [(c, cell) for c, cell in enumerate(self.cells(operator))
                 if all(getattr(cell, k) == v for k, v in match.items())]
 
     def average_case(self, operator: str = "expert") -> dict[str, Any] | None:
-        """Improvement of PED over the paper-style EKF at (average_error, average_loss), Bernoulli."""
+        """Improvement of PED over the paper-style EKF at the average case (Bernoulli loss).
+
+        Parameters
+        ----------
+        operator : {"expert", "novice"}, default "expert"
+
+        Returns
+        -------
+        dict or None
+            ``<kind>_improvement_vs_ekf`` and ``<kind>_improvement_vs_<reference>``
+            (``1 - mean(PED) / mean(other)`` over seeds) in the headline mode,
+            the paper's figures, and ``by_mode`` (every mode, with per-seed
+            improvements); None if the grid or the predictors do not include
+            the average case, PED and the EKF.
+        """
         cfg = self.config
         if operator not in self.raw or "ped" not in self.predictors or PAPER_EKF not in self.predictors:
             return None
@@ -269,7 +359,17 @@ class TransmissionResult(SweepResultMixin):
         return out
 
     def to_dict(self, *, raw: bool = True) -> dict[str, Any]:
-        """JSON-ready result: DESIGN.md's ``transmission`` shape plus tuning, leakage and (optionally) raw scores."""
+        """The result as JSON: DESIGN.md's ``transmission`` shape plus tuning, leakage and (optionally) raw scores.
+
+        Parameters
+        ----------
+        raw : bool, default True
+            Include the raw per-seed scores (needed by :meth:`from_dict`).
+
+        Returns
+        -------
+        dict
+        """
         out: dict[str, Any] = {
             **self._json_head("transmission"),
             "cells": self.summary("expert"),
@@ -282,7 +382,21 @@ class TransmissionResult(SweepResultMixin):
 
     @classmethod
     def from_dict(cls, d: Mapping[str, Any]) -> TransmissionResult:
-        """Rebuild a result saved with ``to_dict(raw=True)`` (tables and figures from saved results)."""
+        """Rebuild a result saved with ``to_dict(raw=True)`` (tables and figures from saved results).
+
+        Parameters
+        ----------
+        d : mapping
+
+        Returns
+        -------
+        TransmissionResult
+
+        Raises
+        ------
+        ConfigError
+            If ``d`` is not a saved transmission result with raw scores.
+        """
         return cls(config=TransmissionConfig.from_dict(d["config"]),
                    drop_threshold_N=list(d.get("drop_threshold_N", [])), **run_record_from_dict(d, "transmission"))
 

@@ -27,7 +27,19 @@ _LABELS = {
 
 
 def save_figure(fig: Figure, path: str | Path, dpi: int = 110) -> Path:
-    """Render ``fig`` to a PNG at ``path``."""
+    """Render ``fig`` to a PNG at ``path``.
+
+    Parameters
+    ----------
+    fig : matplotlib.figure.Figure
+    path : str or Path
+    dpi : int, default 110
+
+    Returns
+    -------
+    Path
+        ``path``.
+    """
     FigureCanvasAgg(fig)
     p = Path(path)
     fig.savefig(p, dpi=dpi, bbox_inches="tight")
@@ -35,7 +47,17 @@ def save_figure(fig: Figure, path: str | Path, dpi: int = 110) -> Path:
 
 
 def figure_bic(model: ExpertModel) -> Figure:
-    """BIC against K for every signal group, with the chosen K marked."""
+    """BIC against K for every signal group, with the chosen K marked.
+
+    Parameters
+    ----------
+    model : ExpertModel
+        A fitted model.
+
+    Returns
+    -------
+    matplotlib.figure.Figure
+    """
     fig = Figure(figsize=(6.4, 3.6))
     ax = fig.add_subplot()
     for name, s in model.signals_.items():
@@ -61,7 +83,20 @@ def _scatter(alignment: Alignment | None, signal: str, j: int) -> tuple[np.ndarr
 
 
 def figure_gmm(model: ExpertModel, signal: str, alignment: Alignment | None = None) -> Figure:
-    """Fig. 3(a)-style: GMM components (2σ ellipses) over the data, one panel per output axis."""
+    """Fig. 3(a)-style: GMM components (2σ ellipses) over the data, one panel per output axis.
+
+    Parameters
+    ----------
+    model : ExpertModel
+    signal : str
+        A signal group of the model (``"force"``, ``"torque"``, ...).
+    alignment : Alignment, optional
+        The aligned training data to scatter underneath (none drawn without it).
+
+    Returns
+    -------
+    matplotlib.figure.Figure
+    """
     s = model.signals_[signal]
     mix = s.mixture
     outs = s.outputs
@@ -90,7 +125,22 @@ def figure_gmm(model: ExpertModel, signal: str, alignment: Alignment | None = No
 
 
 def figure_gmr(model: ExpertModel, signal: str, alignment: Alignment | None = None, n_sigma: float = 2.0) -> Figure:
-    """Fig. 3(b)/Fig. 4-style: GMR mean ± n·σ against depth, one panel per output axis."""
+    """Fig. 3(b)/Fig. 4-style: GMR mean ± n·σ against depth, one panel per output axis.
+
+    Parameters
+    ----------
+    model : ExpertModel
+    signal : str
+        A signal group of the model.
+    alignment : Alignment, optional
+        The aligned training data to scatter underneath.
+    n_sigma : float, default 2
+        Half-width of the band, in standard deviations.
+
+    Returns
+    -------
+    matplotlib.figure.Figure
+    """
     s = model.signals_[signal]
     lo, hi = model.depth_range_mm_
     depth = np.linspace(lo, hi, 400)
@@ -116,7 +166,16 @@ def figure_gmr(model: ExpertModel, signal: str, alignment: Alignment | None = No
 
 
 def figure_profiles(alignment: Alignment) -> Figure:
-    """Fig. 2(b)/(c)-style: axial force of each demonstration against time and against depth."""
+    """Fig. 2(b)/(c)-style: axial force of each demonstration against time and against depth.
+
+    Parameters
+    ----------
+    alignment : Alignment
+
+    Returns
+    -------
+    matplotlib.figure.Figure
+    """
     fig = Figure(figsize=(10, 3.6))
     ax_t = fig.add_subplot(1, 2, 1)
     ax_d = fig.add_subplot(1, 2, 2)

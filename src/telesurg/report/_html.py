@@ -53,7 +53,23 @@ def _table(t: Table) -> str:
 
 
 def write_html(path: str | Path, title: str, sections: Sequence[Section], intro: str = "") -> Path:
-    """Write the report atomically; figure paths are relative to the report's folder."""
+    """Write the report, atomically.
+
+    Parameters
+    ----------
+    path : str or Path
+        The HTML file.
+    title : str
+    sections : sequence of Section
+        Their figure paths are relative to the report's folder.
+    intro : str, optional
+        A paragraph under the title.
+
+    Returns
+    -------
+    Path
+        ``path``.
+    """
     parts = [f"<!DOCTYPE html><html><head><meta charset='utf-8'><title>{html.escape(title)}</title>",
              f"<style>{_CSS}</style></head><body><h1>{html.escape(title)}</h1>"]
     if intro:

@@ -15,7 +15,20 @@ __all__ = ["model_figures", "model_section"]
 
 
 def model_figures(model: ExpertModel, out_dir: str | Path, alignment: Alignment | None = None) -> dict[str, Path]:
-    """Write the model's figures as PNGs into ``out_dir``; returns name → path."""
+    """Write the model's figures as PNGs into ``out_dir``.
+
+    Parameters
+    ----------
+    model : ExpertModel
+    out_dir : str or Path
+    alignment : Alignment, optional
+        The training data (default: the model's own, when it kept it).
+
+    Returns
+    -------
+    dict
+        Figure name -> path.
+    """
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     al = alignment if alignment is not None else model.alignment_
@@ -31,7 +44,20 @@ def model_figures(model: ExpertModel, out_dir: str | Path, alignment: Alignment 
 
 
 def model_section(model: ExpertModel, figures: dict[str, Path], base: str | Path) -> Section:
-    """The expert-model section of the report."""
+    """The expert-model section of the report.
+
+    Parameters
+    ----------
+    model : ExpertModel
+    figures : dict
+        Figure name -> path, from :func:`model_figures`.
+    base : str or Path
+        The folder the report's figure links are relative to.
+
+    Returns
+    -------
+    Section
+    """
     base = Path(base)
     rows = []
     for name, s in model.signals_.items():

@@ -39,7 +39,16 @@ def _loop_settings(result: AssistanceResult) -> tuple[AssistanceParams, ForceSca
 
 
 def figure_fig8(result: AssistanceResult) -> Figure:
-    """Fig. 8 equivalent: box plots of PD, DV and PF per group (trials), participant means and the paper's means."""
+    """Fig. 8 equivalent: box plots of PD, DV and PF per group (trials), participant means and the paper's means.
+
+    Parameters
+    ----------
+    result : AssistanceResult
+
+    Returns
+    -------
+    matplotlib.figure.Figure
+    """
     fig = Figure(figsize=(11.0, 3.8))
     axes = fig.subplots(1, 3)
     for ax, metric in zip(axes, ("PD", "DV", "PF"), strict=True):
@@ -68,7 +77,17 @@ def figure_fig8(result: AssistanceResult) -> Figure:
 
 
 def figure_trials(result: AssistanceResult) -> Figure:
-    """One trial per group: depth, slave axial force, felt force at the master and lateral offset against time."""
+    """One trial per group: depth, slave axial force, felt force at the master and lateral offset against time.
+
+    Parameters
+    ----------
+    result : AssistanceResult
+        Its first trial of each group is drawn.
+
+    Returns
+    -------
+    matplotlib.figure.Figure
+    """
     fig = Figure(figsize=(10.0, 8.0))
     axes = fig.subplots(4, 1, sharex=True)
     for g in GROUPS:
@@ -98,7 +117,18 @@ def figure_trials(result: AssistanceResult) -> Figure:
 
 
 def assistance_figures(result: AssistanceResult, out_dir: str | Path) -> dict[str, Path]:
-    """Write the experiment's figures as PNGs into ``out_dir``; returns name -> path."""
+    """Write the experiment's figures as PNGs into ``out_dir``.
+
+    Parameters
+    ----------
+    result : AssistanceResult
+    out_dir : str or Path
+
+    Returns
+    -------
+    dict
+        ``{"fig8": path, "trials": path}``.
+    """
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     return {

@@ -14,7 +14,14 @@ from typing import Any
 import numpy as np
 from matplotlib.figure import Figure
 
-from telesurg.experiments import REFERENCE, STREAM_UNITS, DelayResult, TransmissionResult, mean_ci
+from telesurg.experiments import (
+    PAPER_AVERAGE_CASE,
+    REFERENCE,
+    STREAM_UNITS,
+    DelayResult,
+    TransmissionResult,
+    mean_ci,
+)
 from telesurg.report._figures import save_figure
 from telesurg.report._html import Section, Table
 
@@ -78,6 +85,22 @@ def figure_fig7(result: TransmissionResult, kind: str, mode: str, operator: str 
                 loss_model: str = "bernoulli", predictors: Sequence[str] = ("ekf", "ped", REFERENCE)) -> Figure:
     """Fig. 7 equivalent: RMS error against transmission error, bars by loss, one panel per predictor.
 
+    Parameters
+    ----------
+    result : TransmissionResult
+    kind : {"position", "force"}
+    mode : {"bitflip", "noise"}
+    operator : {"expert", "novice"}, default "expert"
+    loss_model : str, default "bernoulli"
+    predictors : sequence of str, default ("ekf", "ped", REFERENCE)
+        The panels (those the result has).
+
+    Returns
+    -------
+    matplotlib.figure.Figure
+
+    Notes
+    -----
     The panels share the y axis; it is logarithmic when the values span more
     than two decades (the paper-style EKF renders corrupted values).
     """
@@ -111,7 +134,19 @@ def figure_fig7(result: TransmissionResult, kind: str, mode: str, operator: str 
 
 def figure_loss_models(result: TransmissionResult, kind: str, operator: str = "expert",
                        predictors: Sequence[str] = (REFERENCE, "ped")) -> Figure:
-    """RMS at the average error (and without corruption) and average loss, by loss model: gated EKF vs PED."""
+    """RMS at the average error (and without corruption) and average loss, by loss model: gated EKF vs PED.
+
+    Parameters
+    ----------
+    result : TransmissionResult
+    kind : {"position", "force"}
+    operator : {"expert", "novice"}, default "expert"
+    predictors : sequence of str, default (REFERENCE, "ped")
+
+    Returns
+    -------
+    matplotlib.figure.Figure
+    """
     cfg = result.config
     preds = [p for p in predictors if p in result.predictors]
     modes = list(cfg.modes) + (["none"] if cfg.include_clean else [])
@@ -141,7 +176,18 @@ def figure_loss_models(result: TransmissionResult, kind: str, operator: str = "e
 
 
 def transmission_figures(result: TransmissionResult, out_dir: str | Path) -> dict[str, Path]:
-    """Write every figure of the transmission experiment as PNGs; returns name → path."""
+    """Write every figure of the transmission experiment as PNGs into ``out_dir``.
+
+    Parameters
+    ----------
+    result : TransmissionResult
+    out_dir : str or Path
+
+    Returns
+    -------
+    dict
+        Figure name -> path.
+    """
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     paths: dict[str, Path] = {}
@@ -158,7 +204,18 @@ def transmission_figures(result: TransmissionResult, out_dir: str | Path) -> dic
 
 
 def delay_figures(result: DelayResult, out_dir: str | Path) -> dict[str, Path]:
-    """RMS against one-way delay, one panel per stream."""
+    """Write the delay sweep's figure (RMS against one-way delay, one panel per stream) into ``out_dir``.
+
+    Parameters
+    ----------
+    result : DelayResult
+    out_dir : str or Path
+
+    Returns
+    -------
+    dict
+        ``{"delay": path}``.
+    """
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     raw = result.raw["expert"]
@@ -222,7 +279,7 @@ def _claims(d: dict[str, Any], cfg: Any) -> Table:
     cells = d["cells"]
     rows: list[list[str]] = []
     ac = d.get("average_case") or {}
-    for kind, paper in (("position", 0.588), ("force", 0.426)):
+    for kind, paper in PAPER_AVERAGE_CASE.items():
         v = ac.get(f"{kind}_improvement_vs_ekf")
         rows.append([f"average case: PED ≥ {100 * paper:.1f}% better than the paper-style EKF ({kind}, "
                      f"{ac.get('mode', '?')})", _pct(v), "yes" if v is not None and v >= paper else "no"])
@@ -265,18 +322,12 @@ def _claims(d: dict[str, Any], cfg: Any) -> Table:
                  caption="The issue's claims checked on the expert trajectories, cell by cell.")
 
 
-def transmission_section(result: TransmissionResult, out_dir: str | Path) -> Section:
-    """The report section of Experiment 1 (writes its figures into ``out_dir``).
-
-    Figure paths in the section are relative to ``out_dir``: put the report there.
-    """
-    out = Path(out_dir)
-    figs = transmission_figures(result, out)
-    d = result.to_dict(raw=False)
+def _intro(result: TransmissionResult) -> list[str]:
+    """The section's first paragraphs: what was run, and the leakage check."""
     cfg = result.config
-    preds = [p for p in ("ekf", REFERENCE, "ped") if p in result.predictors]
-    kinds = [k for k in ("position", "force") if k in result.raw.get("expert", {})]
-    paras = [
+    leak = result.leakage
+    n_checked = sum(1 for x in leak if x.get("checked"))
+    return [
         f"Experiment 1 (paper section 3.1, Fig. 7): the position (master → slave) and force (slave → master) "
         f"streams of a held-out expert insertion, reconstructed by {', '.join(result.predictors)} through "
         f"{len(result.cells('expert'))} impaired channels, {result.n_seeds} seeds. Each seed draws fresh "
@@ -287,33 +338,115 @@ def transmission_section(result: TransmissionResult, out_dir: str | Path) -> Sec
         f"average case at most 2%. bitflip flips one bit of one field's "
         f"float32 encoding; noise adds 10-50 mm / 10-50 N to one field. Paired differences are per-seed "
         f"against the gated EKF (negative = lower error than it), with t intervals.",
+        f"Leakage check: in {n_checked} of {len(leak)} seeds the streamed demonstration's id and content "
+        "fingerprint were verified absent from the model's training set"
+        + ("." if n_checked == len(leak) else " (the others used a supplied model)."),
     ]
-    leak = result.leakage
-    n_checked = sum(1 for x in leak if x.get("checked"))
-    paras.append(f"Leakage check: in {n_checked} of {len(leak)} seeds the streamed demonstration's id and content "
-                 "fingerprint were verified absent from the model's training set"
-                 + ("." if n_checked == len(leak) else " (the others used a supplied model)."))
-    ac = d.get("average_case")
-    tables = []
-    if ac:
-        rows = []
-        for mode, e in ac["by_mode"].items():
-            rows.append([mode] + [_pct(e.get(f"{k}_improvement_vs_ekf")) for k in ("position", "force")]
-                        + [_pct(e.get(f"{k}_improvement_vs_{REFERENCE}")) for k in ("position", "force")])
-        rows.append(["paper", "58.8%", "42.6%", "–", "–"])
-        tables.append(Table(["mode", "position vs EKF", "force vs EKF", "position vs gated EKF",
-                             "force vs gated EKF"], rows,
-                            caption=f"Average case ({100 * cfg.average_error:g}% error, {100 * cfg.average_loss:g}% "
-                                    "Bernoulli loss): improvement of PED, 1 − RMS(PED)/RMS(other), means over seeds."))
-        pos_ekf, force_ekf = ac.get("position_improvement_vs_ekf"), ac.get("force_improvement_vs_ekf")
-        pos_ref = ac.get(f"position_improvement_vs_{REFERENCE}")
-        force_ref = ac.get(f"force_improvement_vs_{REFERENCE}")
-        paras.append(
-            f"Average case ({ac['mode']} errors): PED improves on the paper-style EKF by "
-            f"{_pct(pos_ekf)} for position and {_pct(force_ekf)} for force (paper: 58.8% and 42.6%); "
+
+
+def _average_case(ac: dict[str, Any], cfg: Any) -> tuple[Table, str]:
+    """The average-case table (every mode) and its paragraph (the headline mode)."""
+    rows = []
+    for mode, e in ac["by_mode"].items():
+        rows.append([mode] + [_pct(e.get(f"{k}_improvement_vs_ekf")) for k in ("position", "force")]
+                    + [_pct(e.get(f"{k}_improvement_vs_{REFERENCE}")) for k in ("position", "force")])
+    rows.append(["paper", _pct(PAPER_AVERAGE_CASE["position"]), _pct(PAPER_AVERAGE_CASE["force"]), "–", "–"])
+    table = Table(["mode", "position vs EKF", "force vs EKF", "position vs gated EKF", "force vs gated EKF"], rows,
+                  caption=f"Average case ({100 * cfg.average_error:g}% error, {100 * cfg.average_loss:g}% "
+                          "Bernoulli loss): improvement of PED, 1 − RMS(PED)/RMS(other), means over seeds.")
+    pos_ekf, force_ekf = ac.get("position_improvement_vs_ekf"), ac.get("force_improvement_vs_ekf")
+    pos_ref = ac.get(f"position_improvement_vs_{REFERENCE}")
+    force_ref = ac.get(f"force_improvement_vs_{REFERENCE}")
+    text = (f"Average case ({ac['mode']} errors): PED improves on the paper-style EKF by "
+            f"{_pct(pos_ekf)} for position and {_pct(force_ekf)} for force (paper: "
+            f"{_pct(PAPER_AVERAGE_CASE['position'])} and {_pct(PAPER_AVERAGE_CASE['force'])}); "
             f"against the gated EKF, by {_pct(pos_ref)} and {_pct(force_ref)}. "
             "Against an EKF that accepts every finite value, most of the gain is rejecting corrupted samples, which "
             "the gated EKF does without any expert model.")
+    return table, text
+
+
+def _breakthrough_table(cells: list[dict[str, Any]], cfg: Any, preds: Sequence[str]) -> Table:
+    """Breakthrough delay, puncture-window RMS and false drops at the average loss (average and zero error)."""
+    rows = []
+    for c in cells:
+        if c["loss"] != cfg.average_loss or c["error"] not in (cfg.average_error, 0.0):
+            continue
+        bd, fd = c["breakthrough_delay_ms"], c["false_drops_per_stream"]
+        rows.append([c["loss_model"], c["mode"], f"{100 * c['error']:g}%"]
+                    + [f"{_fmt(bd[p]['median'])} ({bd[p]['missed']}/{bd[p]['n']} missed)" for p in preds]
+                    + [_ci(c["force_puncture_rms_N"][p]) for p in preds]
+                    + [_fmt(fd[p]["mean"]) for p in preds])
+    return Table(["loss model", "mode", "error"] + [f"delay {_LABEL[p]} (ms)" for p in preds]
+                 + [f"±50 ms RMS {_LABEL[p]} (N)" for p in preds]
+                 + [f"false drops {_LABEL[p]}" for p in preds], rows,
+                 caption="Breakthroughs: median rendering delay (1 ms = shown in the first post-drop "
+                         "sample), RMS within ±50 ms of each breakthrough, false drops per stream.")
+
+
+def _tuned_table(tuned: dict[str, Any]) -> Table:
+    """The baselines' most common tuned settings."""
+    rows = []
+    for kind, modes in tuned.items():
+        for mode, ps in modes.items():
+            for name, slot in ps.items():
+                params = ", ".join(f"{k}={v:g}" if isinstance(v, float) else f"{k}={v}"
+                                   for k, v in slot["most_common"].items())
+                rows.append([kind, mode, name, params, f"{slot['most_common_seeds']}/{len(slot['per_seed'])}"])
+    return Table(["stream", "tuned for", "predictor", "most common setting", "seeds"], rows,
+                 caption="Baseline parameters tuned on the training demonstrations (per seed; PED's position "
+                         "predictor wraps the tuned gated filter).")
+
+
+def _fig7_tables(cells: list[dict[str, Any]], cfg: Any, kinds: Sequence[str], preds: Sequence[str]) -> list[Table]:
+    """The Fig. 7 grids as tables: RMS per error and loss, Bernoulli loss, one table per stream and mode."""
+    tables = []
+    for kind in kinds:
+        for mode in cfg.modes:
+            rows = []
+            for c in cells:
+                if c["mode"] != mode or c["loss_model"] != "bernoulli":
+                    continue
+                u = STREAM_UNITS[kind]
+                rows.append([f"{100 * c['error']:g}%", f"{100 * c['loss']:g}%"]
+                            + [_ci(c[f"{kind}_rms_{u}"][p]) for p in preds])
+            if rows:
+                caption = f"Fig. 7 grid, {kind} RMS ({STREAM_UNITS[kind]}), {mode} errors, Bernoulli loss."
+                tables.append(Table(["error", "loss"] + [_LABEL[p] for p in preds], rows, caption=caption))
+    return tables
+
+
+def transmission_section(result: TransmissionResult, out_dir: str | Path) -> Section:
+    """The report section of Experiment 1 (writes its figures into ``out_dir``).
+
+    Parameters
+    ----------
+    result : TransmissionResult
+    out_dir : str or Path
+        Folder for the figures; figure paths in the section are relative to
+        it, so put the report there.
+
+    Returns
+    -------
+    Section
+        Paragraphs (the run, the leakage check, the average case, the
+        verdicts against the gated EKF), tables (average case, the issue's
+        claims, headline RMS, breakthroughs, the novice trajectories, tuned
+        settings, the Fig. 7 grids) and the figures.
+    """
+    out = Path(out_dir)
+    figs = transmission_figures(result, out)
+    d = result.to_dict(raw=False)
+    cfg = result.config
+    preds = [p for p in ("ekf", REFERENCE, "ped") if p in result.predictors]
+    kinds = [k for k in ("position", "force") if k in result.raw.get("expert", {})]
+    paras = _intro(result)
+    ac = d.get("average_case")
+    tables = []
+    if ac:
+        table, text = _average_case(ac, cfg)
+        tables.append(table)
+        paras.append(text)
     tables.append(_claims(d, cfg))
     header = ["loss model", "mode", "error"]
     for kind in kinds:
@@ -322,20 +455,7 @@ def transmission_section(result: TransmissionResult, out_dir: str | Path) -> Sec
                         caption=f"RMS error, mean [95% CI] over seeds, at {100 * cfg.average_loss:g}% loss, "
                                 f"{100 * cfg.average_error:g}% and 0% error, by loss model."))
     if "force" in kinds:
-        rows = []
-        for c in d["cells"]:
-            if c["loss"] != cfg.average_loss or c["error"] not in (cfg.average_error, 0.0):
-                continue
-            bd, fd = c["breakthrough_delay_ms"], c["false_drops_per_stream"]
-            rows.append([c["loss_model"], c["mode"], f"{100 * c['error']:g}%"]
-                        + [f"{_fmt(bd[p]['median'])} ({bd[p]['missed']}/{bd[p]['n']} missed)" for p in preds]
-                        + [_ci(c["force_puncture_rms_N"][p]) for p in preds]
-                        + [_fmt(fd[p]["mean"]) for p in preds])
-        tables.append(Table(["loss model", "mode", "error"] + [f"delay {_LABEL[p]} (ms)" for p in preds]
-                            + [f"±50 ms RMS {_LABEL[p]} (N)" for p in preds]
-                            + [f"false drops {_LABEL[p]}" for p in preds], rows,
-                            caption="Breakthroughs: median rendering delay (1 ms = shown in the first post-drop "
-                                    "sample), RMS within ±50 ms of each breakthrough, false drops per stream."))
+        tables.append(_breakthrough_table(d["cells"], cfg, preds))
     for kind in kinds:
         better, worse = _verdicts(d["cells"], kind)
         n = len(d["cells"])
@@ -352,28 +472,8 @@ def transmission_section(result: TransmissionResult, out_dir: str | Path) -> Sec
             better, worse = _verdicts(nov["cells"], kind)
             paras.append(f"novice {kind}: PED better than the gated EKF beyond the CI in {len(better)} of "
                          f"{len(nov['cells'])} cells, worse in {len(worse)}.")
-    rows = []
-    for kind, modes in d["tuned"].items():
-        for mode, ps in modes.items():
-            for name, slot in ps.items():
-                params = ", ".join(f"{k}={v:g}" if isinstance(v, float) else f"{k}={v}"
-                                   for k, v in slot["most_common"].items())
-                rows.append([kind, mode, name, params, f"{slot['most_common_seeds']}/{len(slot['per_seed'])}"])
-    tables.append(Table(["stream", "tuned for", "predictor", "most common setting", "seeds"], rows,
-                        caption="Baseline parameters tuned on the training demonstrations (per seed; PED's position "
-                                "predictor wraps the tuned gated filter)."))
-    for kind in kinds:
-        for mode in cfg.modes:
-            rows = []
-            for c in d["cells"]:
-                if c["mode"] != mode or c["loss_model"] != "bernoulli":
-                    continue
-                u = STREAM_UNITS[kind]
-                rows.append([f"{100 * c['error']:g}%", f"{100 * c['loss']:g}%"]
-                            + [_ci(c[f"{kind}_rms_{u}"][p]) for p in preds])
-            if rows:
-                caption = f"Fig. 7 grid, {kind} RMS ({STREAM_UNITS[kind]}), {mode} errors, Bernoulli loss."
-                tables.append(Table(["error", "loss"] + [_LABEL[p] for p in preds], rows, caption=caption))
+    tables.append(_tuned_table(d["tuned"]))
+    tables += _fig7_tables(d["cells"], cfg, kinds, preds)
     captions = {
         k: (f"Fig. 7 equivalent, {k.split('_')[1]} stream, {k.split('_')[2]} errors: RMS by transmission error "
             "(x) and loss (bars)." if k.startswith("fig7") else
@@ -385,7 +485,18 @@ def transmission_section(result: TransmissionResult, out_dir: str | Path) -> Sec
 
 
 def delay_section(result: DelayResult, out_dir: str | Path) -> Section:
-    """The report section of the delay sweep (writes its figure into ``out_dir``)."""
+    """The report section of the delay sweep (writes its figure into ``out_dir``).
+
+    Parameters
+    ----------
+    result : DelayResult
+    out_dir : str or Path
+        Folder for the figure; the section's figure path is relative to it.
+
+    Returns
+    -------
+    Section
+    """
     out = Path(out_dir)
     figs = delay_figures(result, out)
     d = result.to_dict(raw=False)
