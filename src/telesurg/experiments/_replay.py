@@ -178,23 +178,12 @@ def replay(
                     sq[kind][name] += float(np.sum(np.square(rec - s.truth)))
             count[kind] += s.truth.size
 
-    def pooled(kind: str) -> dict[str, float | None]:
-        out = {}
-        for name in PREDICTORS:
-            v = math.sqrt(sq[kind][name] / count[kind]) if count[kind] else math.nan
-            out[name] = v if math.isfinite(v) else None
-        return out
-
-    def rates(c: dict[str, int]) -> dict[str, float | None]:
-        return {"loss": c["lost"] / c["sent"] if c["sent"] else None,
-                "error": c["corrupted"] / c["delivered"] if c["delivered"] else None}
-
     total = {k: sum(counts[s][k] for s in STREAM_KINDS) for k in counts["position"]}
     return {
-        "position_rms_mm": pooled("position"),
-        "force_rms_N": pooled("force"),
-        "realised": rates(total),
-        "realised_by_stream": {k: rates(counts[k]) for k in STREAM_KINDS},
+        "position_rms_mm": _pooled_rms(sq["position"], count["position"]),
+        "force_rms_N": _pooled_rms(sq["force"], count["force"]),
+        "realised": _rates(total),
+        "realised_by_stream": {k: _rates(counts[k]) for k in STREAM_KINDS},
         "n_demos": len(demos),
         "n_samples": {k: count[k] // 3 for k in STREAM_KINDS},
         "seed": seed,
@@ -203,3 +192,18 @@ def replay(
         "baseline_params": {k: REPLAY_PARAMS[k][eff_mode] for k in STREAM_KINDS},
         "scored_against": "the value being sent at each receive tick (the current truth)",
     }
+
+
+def _pooled_rms(sq: dict[str, float], count: int) -> dict[str, float | None]:
+    """Each predictor's RMS from its summed squared error over ``count`` values (None if not finite)."""
+    out = {}
+    for name in PREDICTORS:
+        v = math.sqrt(sq[name] / count) if count else math.nan
+        out[name] = v if math.isfinite(v) else None
+    return out
+
+
+def _rates(c: dict[str, int]) -> dict[str, float | None]:
+    """Realised loss and error rates from the channel's counts (None where nothing was sent or delivered)."""
+    return {"loss": c["lost"] / c["sent"] if c["sent"] else None,
+            "error": c["corrupted"] / c["delivered"] if c["delivered"] else None}
