@@ -214,7 +214,7 @@ def test_damped_model_matches_its_continuous_definition(model: str) -> None:
 def test_kinematic_transition_validates() -> None:
     with pytest.raises(ConfigError, match="model must be 'cv' or 'ca'"):
         kinematic_transition("cj", 1e-3)
-    with pytest.raises(ConfigError, match="dt_s must be finite and >= 0"):
+    with pytest.raises(ConfigError, match="dt_s must be >= 0"):
         kinematic_transition("cv", -1e-3)
     with pytest.raises(ConfigError, match="tau_s must be > 0"):
         kinematic_transition("cv", 1e-3, tau_s=0.0)

@@ -110,8 +110,8 @@ def test_an_impair_function_is_called_once_per_stream_in_order(cv_streams) -> No
         ({"train_streams": [np.full((10, 2), np.nan)]}, "contains NaN or Inf"),
         ({"impair_fn": "bernoulli"}, "impair_fn must be callable or a ChannelConfig"),
         ({"impair_fn": lambda s, g: s}, "impair_fn must return an ImpairedStream"),
-        ({"period_s": 0.0}, "period_s must be a positive number"),
-        ({"max_sweeps": 0}, "max_sweeps must be a positive integer"),
+        ({"period_s": 0.0}, "period_s must be > 0"),
+        ({"max_sweeps": 0}, "max_sweeps must be >= 1"),
     ],
 )
 def test_bad_tuning_inputs_raise_config_error(kwargs: dict, message: str) -> None:

@@ -43,7 +43,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from telesurg._validation import check_name, per_field, positive
+from telesurg._validation import check_name, non_negative, per_field, positive
 from telesurg.errors import ConfigError
 
 from ._base import LanePredictor, check_start
@@ -86,9 +86,7 @@ def kinematic_transition(model: str, dt_s: float, tau_s: float | None = None) ->
     """
     if model not in MODELS:
         raise ConfigError(f"kinematic_transition: model must be 'cv' or 'ca', got {model!r}")
-    dt = float(dt_s)
-    if not (math.isfinite(dt) and dt >= 0.0):
-        raise ConfigError(f"kinematic_transition: dt_s must be finite and >= 0, got {dt_s!r}")
+    dt = non_negative("kinematic_transition", "dt_s", dt_s)
     tau = 0.0 if tau_s is None else positive("kinematic_transition", "tau_s", tau_s)
     return _matrices(MODELS[model], dt, tau)
 

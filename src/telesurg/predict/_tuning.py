@@ -16,6 +16,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from telesurg._validation import check_rng, choice, integer, positive
 from telesurg.channel import ChannelConfig, ImpairedStream, impair
 from telesurg.errors import ConfigError, TelesurgError
 
@@ -116,14 +117,10 @@ def tune(
         if not callable(impair_fn):
             raise ConfigError(f"tune: impair_fn must be callable or a ChannelConfig, got {impair_fn!r}")
         period = 1e-3 if period_s is None else period_s
-    if isinstance(period, bool) or not isinstance(period, int | float) or not (math.isfinite(period) and period > 0):
-        raise ConfigError(f"tune: period_s must be a positive number of seconds, got {period!r}")
-    if not isinstance(rng, np.random.Generator):
-        raise ConfigError(f"tune: rng must be a numpy.random.Generator, got {type(rng).__name__}")
-    if method not in METHODS:
-        raise ConfigError(f"tune: method must be one of {METHODS}, got {method!r}")
-    if isinstance(max_sweeps, bool) or not isinstance(max_sweeps, int) or max_sweeps < 1:
-        raise ConfigError(f"tune: max_sweeps must be a positive integer, got {max_sweeps!r}")
+    period = positive("tune", "period_s", period)
+    check_rng("tune", rng)
+    choice("tune", "method", method, METHODS)
+    integer("tune", "max_sweeps", max_sweeps, 1)
     names, values = _check_grid(grid)
     truths = _check_streams(train_streams)
     impaired = []
