@@ -32,14 +32,14 @@ from telesurg.experiments._predictors import PREDICTORS
 from telesurg.experiments._protocol import OPERATORS, Protocol
 from telesurg.experiments._results import RawScores, SweepResultMixin, run_record, run_record_from_dict
 from telesurg.experiments._streams import STREAM_KINDS
-from telesurg.experiments._sweep import ProgressFn, config_from_dict, config_to_dict, run_sweep, tuples_from_lists
+from telesurg.experiments._sweep import ConfigJSONMixin, ProgressFn, run_sweep, tuples_from_lists
 from telesurg.model import ExpertModel
 
 __all__ = ["DelayConfig", "DelayResult", "run"]
 
 
 @dataclass(frozen=True)
-class DelayConfig:
+class DelayConfig(ConfigJSONMixin):
     """The delay sweep (validated when built).
 
     Parameters
@@ -123,35 +123,6 @@ class DelayConfig:
         """
         return tuple(Cell(0.0, self.loss, "none", "bernoulli", delay_ms=d, jitter=self.jitter if d else 0.0)
                      for d in self.delays_ms)
-
-    def to_dict(self) -> dict[str, Any]:
-        """The settings as JSON-ready values.
-
-        Returns
-        -------
-        dict
-            Field name -> value, tuples as lists.
-        """
-        return config_to_dict(self)
-
-    @classmethod
-    def from_dict(cls, d: Mapping[str, Any]) -> DelayConfig:
-        """Settings saved with :meth:`to_dict`.
-
-        Parameters
-        ----------
-        d : mapping
-
-        Returns
-        -------
-        DelayConfig
-
-        Raises
-        ------
-        ConfigError
-            On an unknown key or an invalid value.
-        """
-        return config_from_dict(cls, d)
 
 
 @dataclass(frozen=True, eq=False)

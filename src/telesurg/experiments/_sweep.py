@@ -12,7 +12,7 @@ from __future__ import annotations
 import time
 from collections.abc import Callable, Mapping
 from dataclasses import asdict, dataclass, fields, replace
-from typing import Any, ClassVar, Generic, TypeVar
+from typing import Any, ClassVar, Generic, Self, TypeVar
 from typing import Protocol as TypingProtocol
 
 import numpy as np
@@ -29,13 +29,12 @@ from telesurg.experiments._run_cells import CellsTask, run_cells
 from telesurg.model import ExpertModel, model_to_dict
 
 __all__ = [
+    "ConfigJSONMixin",
     "SweepConfig",
     "SweepOutput",
     "SweepRun",
     "base_seed_from",
     "code_fingerprint",
-    "config_from_dict",
-    "config_to_dict",
     "run_sweep",
     "sweep",
     "tuples_from_lists",
@@ -87,43 +86,41 @@ def tuples_from_lists(config: Any, names: tuple[str, ...]) -> None:
             object.__setattr__(config, name, tuple(v))
 
 
-def config_to_dict(config: Any) -> dict[str, Any]:
-    """A configuration dataclass as JSON-ready values.
+class ConfigJSONMixin:
+    """``to_dict`` and ``from_dict`` of an experiment's configuration dataclass (tuples saved as lists)."""
 
-    Parameters
-    ----------
-    config : dataclass instance
+    __dataclass_fields__: ClassVar[dict[str, Any]]
 
-    Returns
-    -------
-    dict
-        Field name -> value, tuples as lists.
-    """
-    return {k: list(v) if isinstance(v, tuple) else v for k, v in asdict(config).items()}
+    def to_dict(self) -> dict[str, Any]:
+        """The settings as JSON-ready values.
 
+        Returns
+        -------
+        dict
+            Field name -> value, tuples as lists.
+        """
+        return {k: list(v) if isinstance(v, tuple) else v for k, v in asdict(self).items()}
 
-def config_from_dict(cls: type[C], d: Mapping[str, Any]) -> C:
-    """Rebuild a configuration saved with :func:`config_to_dict`.
+    @classmethod
+    def from_dict(cls, d: Mapping[str, Any]) -> Self:
+        """Settings saved with :meth:`to_dict` (lists become tuples).
 
-    Parameters
-    ----------
-    cls : type
-        The configuration class.
-    d : mapping
-        Field name -> value (lists become tuples).
+        Parameters
+        ----------
+        d : mapping
 
-    Returns
-    -------
-    An instance of ``cls``, validated by it.
+        Returns
+        -------
+        The configuration, validated by its class.
 
-    Raises
-    ------
-    ConfigError
-        On a key that is not a field of ``cls``, or a value the configuration refuses.
-    """
-    check_mapping(cls.__name__, d, {f.name for f in fields(cls)})
-    kwargs: dict[str, Any] = {k: tuple(v) if isinstance(v, list) else v for k, v in d.items()}
-    return cls(**kwargs)
+        Raises
+        ------
+        ConfigError
+            On an unknown key or an invalid value.
+        """
+        check_mapping(cls.__name__, d, {f.name for f in fields(cls)})
+        kwargs: dict[str, Any] = {k: tuple(v) if isinstance(v, list) else v for k, v in d.items()}
+        return cls(**kwargs)
 
 
 @dataclass(frozen=True)

@@ -37,7 +37,7 @@ from telesurg.experiments._predictors import PAPER_EKF, PREDICTORS, REFERENCE
 from telesurg.experiments._protocol import OPERATORS, Protocol
 from telesurg.experiments._results import RawScores, SweepResultMixin, run_record, run_record_from_dict
 from telesurg.experiments._streams import STREAM_KINDS
-from telesurg.experiments._sweep import ProgressFn, config_from_dict, config_to_dict, run_sweep, tuples_from_lists
+from telesurg.experiments._sweep import ConfigJSONMixin, ProgressFn, run_sweep, tuples_from_lists
 from telesurg.model import ExpertModel
 
 __all__ = ["PAPER_AVERAGE_CASE", "TransmissionConfig", "TransmissionResult", "run"]
@@ -62,7 +62,7 @@ def _rates(name: str, values: object, allow_zero: bool = False) -> tuple[float, 
 
 
 @dataclass(frozen=True)
-class TransmissionConfig:
+class TransmissionConfig(ConfigJSONMixin):
     """The grid and protocol of Experiment 1 (validated when built).
 
     Parameters
@@ -214,35 +214,6 @@ class TransmissionConfig:
             if self.include_clean and (operator == "expert" or 0.0 in self.novice_errors):
                 out.extend(Cell(0.0, loss, "none", lm) for loss in self.losses)
         return tuple(out)
-
-    def to_dict(self) -> dict[str, Any]:
-        """The settings as JSON-ready values.
-
-        Returns
-        -------
-        dict
-            Field name -> value, tuples as lists.
-        """
-        return config_to_dict(self)
-
-    @classmethod
-    def from_dict(cls, d: Mapping[str, Any]) -> TransmissionConfig:
-        """Settings saved with :meth:`to_dict`.
-
-        Parameters
-        ----------
-        d : mapping
-
-        Returns
-        -------
-        TransmissionConfig
-
-        Raises
-        ------
-        ConfigError
-            On an unknown key or an invalid value.
-        """
-        return config_from_dict(cls, d)
 
 
 @dataclass(frozen=True, eq=False)
