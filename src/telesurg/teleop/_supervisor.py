@@ -4,20 +4,18 @@ Every slave tick (1 kHz) calls :meth:`Supervisor.step` with what happened (the
 tool-tip command that arrived, or ``None``; the master's ESTOP and REARM bits;
 the arm's measured tip, depth, force and joint status) and gets back what the
 arm may do this tick (:class:`SupervisorOutput`).  The states are the wire's
-:class:`telesurg.link.SafetyState`, so the slave reports exactly the state it
-is in.  It implements the "degradation ladder" (fresh → predicted → hold →
-safe stop) that none of the open-source anchors has, with dVRK-style latched
-faults, and is independent of the link's own checks (a command that arrives
-authenticated may still be wrong: Alemzadeh et al. 2016).
+:class:`telesurg.link.SafetyState`.  It implements the degradation ladder
+(fresh → predicted → hold → safe stop) with dVRK-style latched faults,
+independently of the link's checks (an authenticated command may still be
+wrong: Alemzadeh et al. 2016).
 
 Frame and units
 ---------------
-Positions are the tool tip in the port frame, mm: ``z`` is the trocar
-(insertion) axis, positive into the patient, the skin at ``z = 0``.  The
-measured ``depth_mm`` (from the arm's depth estimate) is what the limits and
-the retract stop use; every *target* is a port-frame position, so the depth
-wall is the plane ``z = depth_limit_mm`` (the paper's 45 mm maximum
-permissible depth, section 3.2).  Retraction moves along ``-z``.
+The tool tip in the port frame, mm: ``z`` is the trocar (insertion) axis,
+positive into the patient, the skin at ``z = 0``.  The limits and the retract
+stop use the *measured* ``depth_mm``; every *target* is a port-frame
+position, so the depth wall is the plane ``z = depth_limit_mm`` (the paper's
+45 mm maximum permissible depth, section 3.2).  Retraction moves along ``-z``.
 
 States and transitions
 ----------------------
@@ -51,92 +49,69 @@ FRESH … HOLD    IDLE            ``bye`` (a BYE, or a clean local stop)    ``"b
 ==============  ==============  ========================================  ================================
 
 Nothing else changes the state: FAULT is left only by ``"rearm"``, RETRACT
-only to FAULT.  ``Transition.detail`` carries the numbers (the gap, the
-force, the distance, …).
-
-A tick may skip rungs (a 60 ms scheduler stall goes FRESH → HOLD directly);
-the reason names the rung reached.  With the defaults on a 1 ms grid and the
-last command at ``t``: FRESH through ``t + 1 ms`` (one lost packet is bridged
-by the last command), PREDICTING from ``t + 2 ms`` through ``t + 50 ms``, HOLD
-from ``t + 51 ms`` through ``t + 500 ms``, RETRACT from ``t + 501 ms``.  A gap
-of up to ``hold_after_s`` (25 ms stalls included, which the runtime bridges
-with PED) never reaches HOLD.  Limits are checked in every state, before
-anything else, with NaN counting as a violation.  When several are violated
+only to FAULT.  ``Transition.detail`` carries the numbers (gap, force,
+distance, …).  A tick may skip rungs (a 60 ms stall goes FRESH → HOLD); the
+reason names the rung reached.  With the defaults on a 1 ms grid and the last
+command at ``t``: FRESH through ``t + 1 ms`` (one lost packet is bridged),
+PREDICTING from ``t + 2 ms`` through ``t + 50 ms``, HOLD from ``t + 51 ms``
+through ``t + 500 ms``, RETRACT from ``t + 501 ms``.  Limits are checked in
+every state, before anything else, NaN counting as a violation; of several
 at once the reason is the first of estop, joint limit, force limit,
-workspace, depth limit; the detail lists them all.
+workspace, depth limit, and the detail lists them all.
 
 What the arm does (``target_mm``)
 ---------------------------------
 * FRESH: the last accepted command, wall-clamped, reached through a rate
-  limiter of ``max_speed_mm_per_s`` from the previous target.  The limiter
-  makes every entry into FRESH (engage, resume after HOLD, re-arm, the end of
-  a prediction) continuous: the tolerances bound how far the command may be,
-  the limiter how fast the arm gets there.  Commands that pass the speed check
-  never saturate it once caught up.  A tick with no command but
-  ``gap < fresh_s`` repeats the last command.
-* PREDICTING: ``None`` and ``use_prediction``; ``horizon_s`` is the gap, to
-  inflate the predictor's covariance.  The station must pass its prediction
-  through :meth:`Supervisor.guard_prediction`, which clamps it to the wall and
-  the box and rate-limits it like a command, so a prediction can neither go
-  deeper than the wall nor jump.  A tick whose prediction was not guarded
-  makes the supervisor forget the setpoint: the next origin is the measured tip.
-* HOLD: the last setpoint (the last guarded prediction or command; the
-  measured tip if unknown), captured at entry: zero velocity.
+  limiter of ``max_speed_mm_per_s`` from the previous target, so every entry
+  into FRESH (engage, resume, re-arm, the end of a prediction) is continuous:
+  the tolerances bound how far the command may be, the limiter how fast the
+  arm gets there.  A tick with no command but ``gap < fresh_s`` repeats the
+  last command.
+* PREDICTING: ``None`` and ``use_prediction``; ``horizon_s`` is the gap.  The
+  station must pass its prediction through :meth:`Supervisor.guard_prediction`
+  (clamped to the wall and the box, rate-limited like a command); a tick
+  whose prediction was not guarded makes the next origin the measured tip.
+* HOLD: the last setpoint (guarded prediction or command; the measured tip
+  if unknown), captured at entry.
 * RETRACT: each tick, from the measured tip, ``retract_speed_mm_per_s · dt``
-  along ``-z``, never past ``retract_to_depth_mm`` (the step is bounded by the
-  measured remaining depth); once ``depth_mm <= retract_to_depth_mm`` the tip
-  is captured and held.  Working from the tip means a tool held back by tissue
-  is never pulled harder than one step ahead of where it is.
-* IDLE: the measured tip at entry (the first tick after :meth:`reset`, or
-  the BYE tick): the arm does not move.
-* FAULT: *hold where the arm is* (the measured tip) for estop, joint, force,
-  workspace faults and a command jump after hold; dVRK powers off, we hold,
-  which is the safe choice for a trocar in tissue.  For the depth limit alone,
-  *retract to the wall* (``depth_limit_mm``) at ``retract_speed_mm_per_s``,
-  then hold.  A fault entered from RETRACT (the link came back) *keeps
-  retracting* to ``retract_to_depth_mm``: the defined behaviour on loss of
-  communication is to leave the patient, and a link that flickers back must
-  not leave the tool half-way with nobody in control (the surgeon may stop it
-  by re-arming mid-way).  Inside FAULT, a new estop, joint, force or
-  workspace violation stops any retraction (hold at the tip; a stopped fault
-  never starts moving again by itself), and a depth excursion while holding
-  but not stopped starts a retraction to the wall; each such change is
-  recorded as a FAULT → FAULT transition.  The link ladder does not apply in
-  FAULT: a latched fault does not start automatic motion when the link drops.
+  along ``-z``, never past ``retract_to_depth_mm``; there the tip is captured
+  and held.  Working from the tip, a tool held back by tissue is never
+  pulled harder than one step ahead of where it is.
+* IDLE (after :meth:`reset` or a BYE): the measured tip at entry, in the
+  patient or not: IDLE never moves the arm.
+* FAULT: *hold where the arm is* for estop, joint, force, workspace faults
+  and a command jump after hold (dVRK powers off; holding is the safe choice
+  for a trocar in tissue).  For the depth limit alone, *retract to the wall*
+  (``depth_limit_mm``), then hold.  A fault entered from RETRACT *keeps
+  retracting* to ``retract_to_depth_mm``: a link that flickers back must not
+  leave the tool half-way with nobody in control (re-arming stops it).
+  Inside FAULT, a new estop, joint, force or workspace violation stops any
+  retraction for good, and a depth excursion while holding but not stopped
+  starts a retraction to the wall (each a FAULT → FAULT transition).  The
+  link ladder does not apply in FAULT.
 
-Depth: a command beyond the wall is clamped to it (``z = depth_limit_mm``)
-and counted in ``clamped_commands``; only the *measured* depth faults, and
-only beyond ``depth_limit_mm + depth_margin_mm`` (tracking error at the wall
-must not fault).  Every commanded or guarded target is at most as deep as the
-wall; a hold pose is the last such target or where the arm already is; a
-retract target is never deeper than the measured tip.
+Depth: a command beyond the wall is clamped to it and counted in
+``clamped_commands``; only the *measured* depth faults, beyond
+``depth_limit_mm + depth_margin_mm`` (tracking error at the wall must not
+fault).  No commanded, guarded or retract target is deeper than the wall or
+the measured tip.
 
-Command validity (independent of the network's checks): a command with a
-non-finite coordinate (``"non-finite"``), outside the workspace box after the
-wall clamp (``"workspace"``), or whose step from the previous accepted command
-implies a speed above ``max_speed_mm_per_s`` (``"speed"``, the raw commands
-compared, so a surgeon pushing past the wall is not rejected) is rejected,
-counted in ``rejected_commands`` and treated as missing.  The first command of
-a session (IDLE) has no predecessor; instead it must lie within
-``rearm_tolerance_mm`` of the measured tip (``"far from tip"``), so engaging
-never makes the arm jump.  A BYE ends the command stream (the next session
-engages afresh); BYE is ignored in RETRACT and FAULT.
+Command validity: a command with a non-finite coordinate (``"non-finite"``),
+outside the workspace box after the wall clamp (``"workspace"``), or whose
+step from the previous accepted command implies a speed above
+``max_speed_mm_per_s`` (``"speed"``; raw commands compared, so a surgeon
+pushing past the wall is not rejected) is rejected, counted in
+``rejected_commands`` and treated as missing.  The first command of a session
+must lie within ``rearm_tolerance_mm`` of the measured tip (``"far from
+tip"``).  A BYE ends the command stream (ignored in RETRACT and FAULT).  The
+clutch needs nothing here: the master keeps sending the frozen target.
 
-Re-arm: FAULT is left only to FRESH, on a *rising edge* of the REARM bit in
-an accepted command, with a fresh link, no violated limit and the command
-near the tip (the rules: :mod:`telesurg.teleop._supervisor_faults`).
+Re-arm (FAULT → FRESH): :mod:`telesurg.teleop._supervisor_faults`.
 
-IDLE after a BYE holds the tool where it is, in the patient or not: the
-master chose to stop, and IDLE never moves the arm.
-
-The clutch needs nothing here: the master keeps sending the frozen slave
-target while clutched, so the link stays fresh.
-
-Cost: one step is a few µs of plain-float arithmetic with no allocation
-beyond the output tuple (the target is a read-only view of a buffer the
-supervisor overwrites each tick: copy it to keep it).
+Cost: a few µs of plain-float arithmetic per step, no allocation beyond the
+output tuple (the target is a read-only view of a buffer the next step
+overwrites: copy it to keep it).
 """
-
 from __future__ import annotations
 
 import math
@@ -186,16 +161,13 @@ class Supervisor(LatchedFaults):
     ----------
     params : SupervisorParams, default SupervisorParams()
     history : int, default 100_000
-        Transitions kept in :attr:`transitions` (the most recent);
-        :attr:`transition_count` counts them all.
+        Transitions kept in :attr:`transitions`; :attr:`transition_count` counts them all.
 
     Attributes
     ----------
     state : SafetyState
-    rejected_commands : dict[str, int]
-        Rejected commands by reason (``"non-finite"``, ``"workspace"``, ``"speed"``, ``"far from tip"``).
-    rearm_refusals : dict[str, int]
-        Refused re-arm requests by reason.
+    rejected_commands, rearm_refusals : dict[str, int]
+        Rejected commands and refused re-arm requests by reason.
     last_rearm_refusal : str
         Detail of the last refusal (``""`` if none).
     clamped_commands : int
@@ -222,7 +194,7 @@ class Supervisor(LatchedFaults):
         "clamped_commands", "prediction_fixes",
         "_fresh_ns", "_hold_ns", "_retract_ns", "_rearm_fresh_ns", "_rearm_gap_ns", "_wall", "_fault_depth",
         "_force2", "_vmax",
-        "_vret", "_resume2", "_rearm2", "_lo", "_hi", "_box", "_buf", "_out", "_transitions", "_time_in_state",
+        "_vret", "_rearm2", "_lo", "_hi", "_box", "_buf", "_out", "_transitions", "_time_in_state",
         "_t_prev_ns", "_dt_s", "_known", "_ox", "_oy", "_oz",
         "_have_cmd", "_rx", "_ry", "_rz", "_cx", "_cy", "_cz", "_t_cmd_ns", "_streak_ns", "_streak_broken",
     )  # fmt: skip
@@ -244,7 +216,6 @@ class Supervisor(LatchedFaults):
         self._force2 = p.force_limit_N * p.force_limit_N
         self._vmax = p.max_speed_mm_per_s
         self._vret = p.retract_speed_mm_per_s
-        self._resume2 = p.resume_tolerance_mm * p.resume_tolerance_mm
         self._rearm2 = p.rearm_tolerance_mm * p.rearm_tolerance_mm
         self._lo = p.workspace_min_mm
         self._hi = p.workspace_max_mm
@@ -290,15 +261,12 @@ class Supervisor(LatchedFaults):
         self._time_in_state = [0.0] * len(SafetyState)
 
     def reset(self, t_ns: int) -> None:
-        """Start a session at ``t_ns`` in IDLE (counters and transitions cleared).
-
-        The first :meth:`step` may be at ``t_ns``; the tip it reports becomes the IDLE pose.
+        """Start a session at ``t_ns`` in IDLE (counters and transitions cleared); the first step's tip is held.
 
         Raises
         ------
         SafetyError
-            In FAULT: a latched fault is left only through a re-arm (construct a new
-            supervisor for a new session after a power cycle).
+            In FAULT: a latched fault is left only through a re-arm (after a power cycle, make a new supervisor).
         """
         if self.state is _FAULT:
             raise SafetyError("reset() refused in FAULT: a latched fault is cleared only by a re-arm from the master")
@@ -358,8 +326,7 @@ class Supervisor(LatchedFaults):
         joints_ok : bool
             All joints within their limits.
         bye : bool, default False
-            The master said BYE (or the slave stops cleanly): FRESH, PREDICTING
-            and HOLD go to IDLE; ignored in RETRACT and FAULT.
+            The master said BYE (or the slave stops cleanly).
 
         Returns
         -------
@@ -556,10 +523,9 @@ class Supervisor(LatchedFaults):
     def guard_prediction(self, prediction_mm: np.ndarray) -> np.ndarray:
         """Bound this PREDICTING tick's prediction; the result is the setpoint the arm may use.
 
-        The prediction is clamped to the depth wall and the workspace box, then
-        limited to ``max_speed_mm_per_s`` from the previous setpoint; a
-        non-finite prediction holds the previous setpoint.  Calling it again in
-        the same tick bounds the new value from the same origin.
+        Clamped to the depth wall and the workspace box, then limited to
+        ``max_speed_mm_per_s`` from the previous setpoint (a non-finite one
+        holds it); a second call in the same tick starts from the same origin.
 
         Parameters
         ----------

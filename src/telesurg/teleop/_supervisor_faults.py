@@ -1,11 +1,8 @@
 """The safety supervisor's latched faults and their re-arm (the rare paths of :class:`Supervisor`).
 
-What the arm does in FAULT is in the module docstring of
-:mod:`telesurg.teleop._supervisor` (hold where the arm is; retract to the
-wall for the depth limit alone; keep retracting if entered from RETRACT;
-changes of motion inside FAULT).  :class:`LatchedFaults` is a part of
-:class:`~telesurg.teleop.Supervisor` (a mixin on its state), kept apart
-because these paths run only when something went wrong.
+:class:`LatchedFaults` is a mixin on the :class:`~telesurg.teleop.Supervisor`'s
+state, kept apart because these paths run only when something went wrong;
+what the arm does in FAULT is in :mod:`telesurg.teleop._supervisor`.
 
 Re-arm: FAULT is left only to FRESH, on a *rising edge* of the REARM bit in
 an accepted command (a bit held at fault entry, or stuck, must be released

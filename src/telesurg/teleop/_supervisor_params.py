@@ -1,9 +1,5 @@
-"""The safety supervisor's parameters and what it returns (:mod:`telesurg.teleop._supervisor`).
-
-:class:`SupervisorParams` holds the ladder's timings, the limits and the
-tolerances (validated at construction); :class:`Transition` records one change
-of state, :class:`SupervisorOutput` what the arm may do in one tick.
-"""
+"""The safety supervisor's parameters (:class:`SupervisorParams`) and records (:class:`Transition`,
+:class:`SupervisorOutput`); the rules are in :mod:`telesurg.teleop._supervisor`."""
 
 from __future__ import annotations
 
@@ -100,11 +96,9 @@ class SupervisorParams:
         Re-arm only after the link has been fresh for this long.
     rearm_gap_s : float, default 0.010
         The longest gap between accepted commands that still counts as a fresh
-        link for a re-arm (``fresh_s <= rearm_gap_s <= hold_after_s``).  10 ms:
-        a live link on a shared machine has scheduler stalls of a few ms and,
-        after an outage, a rate controller that paces the commands below 1 kHz
-        for a while; both are bridged by the prediction and must not make a
-        re-arm a gamble, while a real drop-out (50 ms: HOLD) still breaks the streak.
+        link for a re-arm (``fresh_s <= rearm_gap_s <= hold_after_s``): scheduler
+        stalls and commands paced below 1 kHz after an outage do not break the
+        streak, a real drop-out (50 ms: HOLD) does.
 
     Raises
     ------
