@@ -8,7 +8,7 @@ import pytest
 from telesurg.channel import BernoulliLoss, GilbertElliottLoss
 from telesurg.errors import ConfigError
 from telesurg.experiments import Cell, DelayConfig, TransmissionConfig
-from telesurg.experiments._loss_models import parse_loss_model
+from telesurg.experiments._cell import parse_loss_model
 from telesurg.experiments._prepare import PrepareTask, prepare_seed
 
 

@@ -1,21 +1,11 @@
-"""One channel condition of an experiment grid (:class:`Cell`), and the stream every predictor of it receives.
+"""One channel condition of an experiment grid (:class:`Cell`), its loss-model names, and the handshake.
 
-Transmission-error sizes
-------------------------
-``bitflip`` flips one random bit of one field's float32 encoding (huge
-values, NaN and Inf happen).  ``noise`` adds a gross error of uniform size
-in 10-50 mm to one position field, or 10-50 N to one force field, with a
-random sign (:class:`telesurg.channel.Corruption` defaults,
-``noise_scale=1`` in the stream's units).
-
-The handshake
--------------
-Tick 0 is the session's handshake: every predictor starts from the true
-first sample (:func:`with_handshake`).
+The corruption modes' error sizes are in ``docs/experiments.md``.
 """
 
 from __future__ import annotations
 
+import re
 from collections.abc import Callable
 from dataclasses import dataclass, replace
 
@@ -33,14 +23,52 @@ from telesurg.channel import (
     impair,
 )
 from telesurg.errors import ConfigError
-from telesurg.experiments._loss_models import parse_loss_model
 
-__all__ = ["MODES", "NOISE_RANGE", "Cell", "impair_with_handshake", "with_handshake"]
+__all__ = ["MODES", "NOISE_RANGE", "Cell", "impair_with_handshake", "parse_loss_model", "with_handshake"]
 
 #: Corruption modes; ``"none"`` marks an error-free cell.
 MODES: tuple[str, ...] = ("bitflip", "noise", "none")
 #: ``"noise"`` error size, in the stream's units (mm or N): uniform in [lo, hi], random sign.
 NOISE_RANGE: tuple[float, float] = (10.0, 50.0)
+
+_LOSS_MODEL = re.compile(r"^(bernoulli|ge(\d+(?:\.\d+)?)|outage(\d+(?:\.\d+)?))$")
+
+
+def parse_loss_model(name: str) -> tuple[str, float]:
+    """A loss model's family and its length in milliseconds.
+
+    Parameters
+    ----------
+    name : str
+        ``"bernoulli"``: independent loss at the cell's rate.  ``"geB"``:
+        Gilbert-Elliott loss with mean bursts of ``B`` ms at the cell's
+        overall loss rate.  ``"outageD"``: the cell's Bernoulli loss plus
+        one outage of ``D`` ms, starting at a random time after skin contact.
+
+    Returns
+    -------
+    family : {"bernoulli", "ge", "outage"}
+    ms : float
+        ``B`` or ``D`` (0 for ``bernoulli``).
+
+    Raises
+    ------
+    ConfigError
+        On any other name.
+
+    Examples
+    --------
+    >>> parse_loss_model("ge50"), parse_loss_model("outage500"), parse_loss_model("bernoulli")
+    (('ge', 50.0), ('outage', 500.0), ('bernoulli', 0.0))
+    """
+    m = _LOSS_MODEL.match(name) if isinstance(name, str) else None
+    if m is None:
+        raise ConfigError(f"loss model must be 'bernoulli', 'ge<ms>' or 'outage<ms>', got {name!r}")
+    if m.group(2):
+        return "ge", float(m.group(2))
+    if m.group(3):
+        return "outage", float(m.group(3))
+    return "bernoulli", 0.0
 
 
 @dataclass(frozen=True)
@@ -57,7 +85,7 @@ class Cell:
     mode : {"bitflip", "noise", "none"}
         Corruption mode (``"none"`` iff ``error == 0``).
     loss_model : str
-        See :func:`~telesurg.experiments._loss_models.parse_loss_model`.
+        See :func:`parse_loss_model`.
     delay_ms : float, default 0
         One-way delay, milliseconds (>= 0).
     jitter : float, default 0
@@ -92,13 +120,7 @@ class Cell:
         return self.mode
 
     def to_dict(self) -> dict[str, object]:
-        """The cell's fields, as the result tables' first columns.
-
-        Returns
-        -------
-        dict
-            ``error``, ``loss``, ``mode``, ``loss_model``, ``delay_ms``, ``jitter``.
-        """
+        """The cell's fields, as the result tables' first columns."""
         return {"error": self.error, "loss": self.loss, "mode": self.mode, "loss_model": self.loss_model,
                 "delay_ms": self.delay_ms, "jitter": self.jitter}
 
@@ -108,15 +130,11 @@ class Cell:
         Parameters
         ----------
         kind : {"position", "force"}
-            The stream kind (the channel is the same for both; kept for the call sites' symmetry).
+            Unused: the channel is the same for both streams.
         outage_start_s : float
             Start of the outage of an ``outage<ms>`` cell, seconds (ignored otherwise).
         period_s : float
             The stream's sample period, seconds (sets the Gilbert-Elliott chain's step).
-
-        Returns
-        -------
-        ChannelConfig
         """
         lm, ms = parse_loss_model(self.loss_model)
         outages: tuple[Outage, ...] = ()
@@ -135,28 +153,10 @@ class Cell:
 
 
 def with_handshake(imp: ImpairedStream, truth: np.ndarray) -> ImpairedStream:
-    """The impaired stream with tick 0 carrying the true first sample (the handshake).
+    """A copy of ``imp`` whose tick 0 arrived uncorrupted with ``truth[0]`` and sequence number 0.
 
-    Parameters
-    ----------
-    imp : ImpairedStream
-        What the channel delivered.
-    truth : ndarray, shape (n, d)
-        The stream that was sent.
-
-    Returns
-    -------
-    ImpairedStream
-        A copy whose tick 0 arrived, uncorrupted, with the true value and
-        sequence number 0; the channel counts (``stats``) are left as drawn.
-
-    Notes
-    -----
-    Both ends agree on the start value when the session opens, so every
-    predictor starts from the truth (``run_stream``'s default start value is
-    the first usable received value): a corrupted first packet would otherwise
-    be rendered until a filter's jump recovery re-acquires the stream, an
-    artefact of the start-up and not of the channel.
+    Both ends agree on the start value when the session opens (``docs/experiments.md``); the channel
+    counts (``stats``) are left as drawn.
     """
     received = imp.received.copy()
     received[0] = truth[0]
@@ -170,17 +170,7 @@ def with_handshake(imp: ImpairedStream, truth: np.ndarray) -> ImpairedStream:
 
 
 def impair_with_handshake(config: ChannelConfig) -> Callable[[np.ndarray, np.random.Generator], ImpairedStream]:
-    """The impairment :func:`telesurg.predict.tune` applies to its training streams: ``config``, then the handshake.
-
-    Parameters
-    ----------
-    config : ChannelConfig
-
-    Returns
-    -------
-    callable
-        ``impair_fn(stream, rng) -> ImpairedStream``.
-    """
+    """``impair_fn(stream, rng)`` for :func:`telesurg.predict.tune`: ``config``'s channel, then the handshake."""
 
     def impair_fn(stream: np.ndarray, rng: np.random.Generator) -> ImpairedStream:
         return with_handshake(impair(stream, config, rng), stream)

@@ -8,19 +8,10 @@ variance (units²), ``gate`` the innovation gate in standard deviations,
 ``n_confirm`` the samples that confirm a jump, ``expert_weight`` the weight
 of the expert's velocity in PED's position predictor.
 
-Choices (their measurements are in ``docs/experiments.md``):
-
-* The gate stops at 20 σ: a wider gate lets the 10-50 N (or mm) corruption
-  of the ``noise`` mode through, and a filter so tuned can diverge on
-  held-out streams.
-* ``<name>_damping`` is the second stage of a filter's tuning
-  (:func:`telesurg.experiments._tuning.tune_damping`): the damping time,
-  and ``q`` again, with the other first-stage values held.
-* PED's ``expert_weight`` is fixed at 1 (the precision-weighted fusion):
-  the term acts only after a breakthrough, which the tuning channel's short
-  Bernoulli gaps hardly cover, so it cannot be identified there.
-* ``smoke`` takes a few seconds: one value where the full grid's choice is
-  stable, two for the gated filter.
+``<name>_damping`` is a filter's second tuning stage
+(:func:`~telesurg.experiments._tuning.tune_damping`); ``smoke`` has one value
+where the full grid's choice is stable, two for the gated filter.  Why the gate
+stops at 20 σ and PED's ``expert_weight`` is fixed at 1: ``docs/experiments.md``.
 """
 
 from __future__ import annotations
@@ -80,17 +71,7 @@ DAMPING_TOLERANCE = 0.02
 
 
 def fixed_setting(grid: Grid) -> dict[str, Any] | None:
-    """The grid's only setting, when there is nothing to tune.
-
-    Parameters
-    ----------
-    grid : Grid
-
-    Returns
-    -------
-    dict or None
-        ``parameter -> value`` when every parameter has one value, else ``None``.
-    """
+    """``parameter -> value`` when every parameter of ``grid`` has one value (nothing to tune), else ``None``."""
     if all(len(v) == 1 for v in grid.values()):
         return {k: v[0] for k, v in grid.items()}
     return None

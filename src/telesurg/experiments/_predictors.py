@@ -1,13 +1,7 @@
-"""The predictor registry of the experiments: every method by name, built from its tuned parameters.
+"""The experiments' predictor registry: every method by name, built from its tuned parameters.
 
-One table (:data:`PREDICTORS`) names every method in the order of the
-result tables; :func:`build_predictor` builds one for a stream kind, and
-:func:`tuning_factory` gives the tuning stage the same constructor with the
-same fixed arguments, so a tuned and a scored predictor cannot differ in
-anything but the tuned values.  PED's position predictor wraps the gated
-filter with the gated baseline's tuned values (:func:`ped_position_factory`),
-so the two differ only by the expert term; PED's force predictor runs with
-its documented defaults.
+The tuning stage and the scored run build a baseline through the same factory (:func:`tuning_factory`), so
+a tuned and a scored predictor differ only in the tuned values.
 """
 
 from __future__ import annotations
@@ -57,22 +51,12 @@ TUNED: tuple[str, ...] = tuple(_BASELINES)
 
 
 def tuning_factory(name: str) -> Callable[..., Predictor]:
-    """The constructor of baseline ``name`` with its fixed arguments, waiting for the tuned ones.
-
-    Parameters
-    ----------
-    name : str
-        One of :data:`TUNED`.
-
-    Returns
-    -------
-    callable
-        ``factory(**params) -> Predictor`` (the class itself when nothing is fixed).
+    """``factory(**params) -> Predictor``: baseline ``name``'s class with its fixed arguments.
 
     Raises
     ------
     ConfigError
-        If ``name`` is not a tuned baseline.
+        If ``name`` is not one of :data:`TUNED`.
     """
     if name not in _BASELINES:
         raise ConfigError(f"no tuning for predictor {name!r}; tuned baselines: {TUNED}")
@@ -81,19 +65,7 @@ def tuning_factory(name: str) -> Callable[..., Predictor]:
 
 
 def ped_position_factory(model: ExpertModel, gated_params: Mapping[str, Any]) -> Callable[..., Predictor]:
-    """PED's position predictor around the gated filter with ``gated_params``, waiting for PED's own parameters.
-
-    Parameters
-    ----------
-    model : ExpertModel
-    gated_params : mapping
-        The gated baseline's tuned values (``q``, ``r``, ``gate``, ...).
-
-    Returns
-    -------
-    callable
-        ``factory(**ped_params) -> PEDPositionPredictor``.
-    """
+    """``factory(**ped_params)``: PED's position predictor around the gated filter with its tuned ``gated_params``."""
     return functools.partial(PEDPositionPredictor, model, filter_params={"model": "cv", **gated_params})
 
 
@@ -112,10 +84,6 @@ def build_predictor(name: str, kind: str, params: Mapping[str, Mapping[str, Any]
         position predictor reads ``params["ekf_gated"]`` too.
     model : ExpertModel
         The expert model behind PED.
-
-    Returns
-    -------
-    Predictor
 
     Raises
     ------

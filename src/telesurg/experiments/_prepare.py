@@ -1,7 +1,6 @@
 """Phase 1 of a sweep, one task per seed: the data, the leave-one-out model, the leakage checks and the tuning.
 
-See :mod:`telesurg.experiments._protocol` for the protocol and the random
-streams (keys ``(r, 0)`` and ``(r, 1)`` here).
+The protocol and the random streams (keys ``(r, 0)`` and ``(r, 1)`` here): ``docs/experiments.md``.
 """
 
 from __future__ import annotations
@@ -30,7 +29,6 @@ class PrepareTask:
 
     Parameters
     ----------
-    protocol : Protocol
     replicate : int
         The seed's index ``r``.
     demos : DemoSet, optional
@@ -51,7 +49,6 @@ class Prepared:
 
     Attributes
     ----------
-    replicate : int
     model : dict
         The expert model (``model_to_dict``), rebuilt by every cell task.
     tuned : dict
@@ -74,14 +71,6 @@ class Prepared:
 
 def prepare_seed(task: PrepareTask) -> Prepared:
     """Phase 1 of one seed (a top-level function: spawn- and Dask-safe; BLAS pinned to one thread).
-
-    Parameters
-    ----------
-    task : PrepareTask
-
-    Returns
-    -------
-    Prepared
 
     Raises
     ------

@@ -1,50 +1,6 @@
-"""The shared protocol of the transmission and delay experiments: what every seed shares, and its random streams.
+"""What every seed of Experiment 1 and the delay sweep shares (:class:`Protocol`), and its random streams.
 
-Protocol (no leakage)
----------------------
-For every seed ``r``:
-
-1. **Data.**  A fresh set of ``n_demos`` synthetic expert demonstrations and
-   one novice-like trajectory (``operator="novice"``: slower, hesitant,
-   larger deviation).  With the user's ``demos``, replicate ``r`` holds out
-   demonstration ``r mod N`` instead.
-2. **Model.**  One expert model per seed, fitted on the ``N - 1`` other
-   demonstrations; the held-out one is streamed (leave-one-out, one fold per
-   seed rather than every fold, to keep the sweep affordable).  The novice
-   trajectory was never seen by any model.  Every stream's demonstration is
-   checked against the training set by id *and* by content fingerprint
-   (:mod:`telesurg.experiments._prepare`).
-3. **Tuning.**  The baselines' parameters are chosen on the *training*
-   demonstrations' streams only, in two stages
-   (:mod:`telesurg.experiments._tuning`, grids in
-   :mod:`telesurg.experiments._grids`).
-4. **Cells.**  The held-out streams go through every cell's channel and
-   every predictor (:mod:`telesurg.experiments._run_cells`); all predictors
-   of a cell see the *same* impaired stream (paired comparison), and all
-   cells of a seed share one channel random stream (common random numbers:
-   the packets lost at 10 % are a subset of those lost at 20 %).  Tick 0 is
-   the session's handshake (:func:`~telesurg.experiments._cell.with_handshake`).
-
-Randomness scheme
------------------
-Every draw comes from :func:`stream_rng`, ``np.random.SeedSequence(base_seed,
-spawn_key=key)`` (the same numbers as ``SeedSequence(base_seed).spawn(...)``
-children), with
-
-=========================  ==============================================
-key                         used for
-=========================  ==============================================
-``(r, 0)``                  the seed's expert demonstrations
-``(r, 1)``                  its novice trajectory
-``(r, 2, kind, mode)``      the tuning channel (kind and mode as indices)
-``(r, 3, operator, kind)``  every cell's channel (the same for all cells)
-``(r, 4, operator, kind)``  the start of the timed outage
-``(r, 5, kind, mode)``      PED's own tuning channel (when its grid has a choice)
-``(r, 6, kind, mode, c)``   the damping stage's channels (c: 0 average case, 1 bursts)
-=========================  ==============================================
-
-so a task's result depends only on its arguments, never on the worker that
-runs it or on the order tasks run in.
+The protocol (no leakage) and the randomness scheme of :func:`stream_rng` are in ``docs/experiments.md``.
 """
 
 from __future__ import annotations
@@ -71,30 +27,16 @@ OPERATORS: tuple[str, ...] = ("expert", "novice")
 
 
 def stream_rng(base_seed: int, *key: int) -> np.random.Generator:
-    """The random stream ``key`` of the randomness scheme (see the module notes).
-
-    Parameters
-    ----------
-    base_seed : int
-        The experiment's base seed.
-    *key : int
-        The stream's spawn key.
-
-    Returns
-    -------
-    numpy.random.Generator
-        PCG64 on ``SeedSequence(base_seed, spawn_key=key)``.
-    """
+    """PCG64 on ``SeedSequence(base_seed, spawn_key=key)``: stream ``key`` of the randomness scheme."""
     return np.random.Generator(np.random.PCG64(np.random.SeedSequence(base_seed, spawn_key=key)))
 
 
 @dataclass(frozen=True)
 class Protocol:
-    """What every seed of an experiment shares (see the module notes).
+    """What every seed of an experiment shares.
 
     Parameters
     ----------
-    base_seed : int
     n_demos : int, default 10
         Synthetic expert demonstrations per seed (>= 3: the model sees
         ``n_demos - 1`` and needs 2).
@@ -105,7 +47,6 @@ class Protocol:
         that includes the reference (paired differences are taken against it).
     operators : tuple of str, default all
         Which held-out trajectories to stream.
-    streams : tuple of str, default all
     tuning : {"full", "smoke"}, default "full"
         Tuning grids (:data:`~telesurg.experiments._grids.GRIDS`).
     tune_error, tune_loss : float, default 0.12, 0.10
@@ -136,13 +77,7 @@ class Protocol:
     delay_cap_s: float = 0.5
 
     def validate(self) -> None:
-        """Check the settings.
-
-        Raises
-        ------
-        ConfigError
-            On a count out of range, an unknown or repeated name, or no reference predictor.
-        """
+        """Raise ConfigError on a count out of range, an unknown or repeated name, or no reference predictor."""
         integer("Protocol", "n_demos", self.n_demos, 3)  # hold one out, fit on at least 2
         integer("Protocol", "kmax", self.kmax, 1)
         _subset("predictors", self.predictors, PREDICTORS)

@@ -1,10 +1,7 @@
 """Phase 2 of a sweep, one task per (seed, stream kind, operator): every cell's channel, every predictor, the scores.
 
-All predictors of a cell see the *same* impaired stream (paired
-comparison), and all cells of a task share one channel random stream,
-``(r, 3, operator, kind)`` (common random numbers); the outage of an
-``outage<ms>`` cell starts at a time drawn from ``(r, 4, operator, kind)``
-(see :mod:`telesurg.experiments._protocol`).
+All predictors of a cell see the same impaired stream, and all cells of a task share one channel random
+stream (``docs/experiments.md``).
 """
 
 from __future__ import annotations
@@ -18,8 +15,7 @@ from threadpoolctl import threadpool_limits
 
 from telesurg.channel import ImpairedStream, impair
 from telesurg.experiments import _metrics as metrics
-from telesurg.experiments._cell import Cell, with_handshake
-from telesurg.experiments._loss_models import parse_loss_model
+from telesurg.experiments._cell import Cell, parse_loss_model, with_handshake
 from telesurg.experiments._predictors import build_predictor
 from telesurg.experiments._protocol import OPERATORS, Protocol, stream_rng
 from telesurg.experiments._streams import STREAM_KINDS, Stream
@@ -38,17 +34,12 @@ class CellsTask:
 
     Parameters
     ----------
-    protocol : Protocol
-    replicate : int
-    operator : {"expert", "novice"}
-    kind : {"position", "force"}
     stream : Stream
-        The held-out trajectory's stream of that kind.
+        The held-out trajectory's stream of ``kind``.
     model : dict
         The seed's expert model, as ``model_to_dict()``.
     tuned : dict
         ``mode -> predictor -> {"params", "rms"}`` for this stream kind.
-    cells : tuple of Cell
     drop_threshold_N : float
         The seed's false-drop threshold.
     """
@@ -87,16 +78,7 @@ class CellsOutput:
 
 
 def run_cells(task: CellsTask) -> CellsOutput:
-    """Phase 2 of one (seed, stream, operator) (a top-level function: spawn- and Dask-safe; BLAS on one thread).
-
-    Parameters
-    ----------
-    task : CellsTask
-
-    Returns
-    -------
-    CellsOutput
-    """
+    """Phase 2 of one (seed, stream, operator) (a top-level function: spawn- and Dask-safe; BLAS on one thread)."""
     with threadpool_limits(limits=1):
         return _run_cells(task)
 

@@ -1,10 +1,8 @@
-"""Run a grid of cells over seeds in two phases on any executor.
+"""Run a grid of cells over seeds in two phases on any executor, and the configurations' JSON round trip.
 
-Phase 1, one task per seed (:func:`~telesurg.experiments._prepare.prepare_seed`):
-data, the model fit (once per seed) and the baselines' tuning.  Phase 2, one
-task per (seed, stream kind, operator) (:func:`~telesurg.experiments._run_cells.run_cells`):
-every cell of the grid for that stream.  Results are put back in task order,
-so the outcome does not depend on the executor.
+Phase 1 (:func:`~telesurg.experiments._prepare.prepare_seed`) is one task per seed, phase 2
+(:func:`~telesurg.experiments._run_cells.run_cells`) one per (seed, stream kind, operator); results are put
+back in task order, so the outcome does not depend on the executor.
 """
 
 from __future__ import annotations
@@ -50,36 +48,21 @@ class SweepConfig(TypingProtocol):
     __dataclass_fields__: ClassVar[dict[str, Any]]
 
     @property
-    def seeds(self) -> int:
-        """Independent replicates."""
-        ...
+    def seeds(self) -> int: ...
 
     @property
-    def operators(self) -> tuple[str, ...]:
-        """Which held-out trajectories are streamed."""
-        ...
+    def operators(self) -> tuple[str, ...]: ...
 
-    def protocol(self, base_seed: int) -> Protocol:
-        """The protocol every seed shares."""
-        ...
+    def protocol(self, base_seed: int) -> Protocol: ...
 
-    def cells(self, operator: str = "expert") -> tuple[Cell, ...]:
-        """One operator's grid."""
-        ...
+    def cells(self, operator: str = "expert") -> tuple[Cell, ...]: ...
 
 
 C = TypeVar("C", bound=SweepConfig)
 
 
 def tuples_from_lists(config: Any, names: tuple[str, ...]) -> None:
-    """Turn the list-valued fields of a frozen dataclass into tuples, in place (call it in ``__post_init__``).
-
-    Parameters
-    ----------
-    config : dataclass instance
-    names : tuple of str
-        The tuple-typed fields.
-    """
+    """Turn the list-valued fields ``names`` of a frozen dataclass into tuples, in place (for ``__post_init__``)."""
     for name in names:
         v = getattr(config, name)
         if isinstance(v, list):
@@ -92,26 +75,12 @@ class ConfigJSONMixin:
     __dataclass_fields__: ClassVar[dict[str, Any]]
 
     def to_dict(self) -> dict[str, Any]:
-        """The settings as JSON-ready values.
-
-        Returns
-        -------
-        dict
-            Field name -> value, tuples as lists.
-        """
+        """The settings as JSON-ready values (field name -> value, tuples as lists)."""
         return {k: list(v) if isinstance(v, tuple) else v for k, v in asdict(self).items()}
 
     @classmethod
     def from_dict(cls, d: Mapping[str, Any]) -> Self:
-        """Settings saved with :meth:`to_dict` (lists become tuples).
-
-        Parameters
-        ----------
-        d : mapping
-
-        Returns
-        -------
-        The configuration, validated by its class.
+        """Settings saved with :meth:`to_dict` (lists become tuples), validated by the class.
 
         Raises
         ------
@@ -136,13 +105,7 @@ class SweepOutput:
 
 
 def code_fingerprint() -> dict[str, str]:
-    """The predictor sources a result was computed with.
-
-    Returns
-    -------
-    dict
-        File name of each module of :mod:`telesurg.predict` -> SHA-256 of its source (first 16 hex digits).
-    """
+    """The predictor sources a result was computed with: file in :mod:`telesurg.predict` -> SHA-256 (16 digits)."""
     import hashlib
     from pathlib import Path
 
@@ -155,17 +118,7 @@ def code_fingerprint() -> dict[str, str]:
 
 
 def base_seed_from(rng: np.random.Generator | int) -> int:
-    """The base seed of the randomness scheme.
-
-    Parameters
-    ----------
-    rng : numpy.random.Generator or int
-        A non-negative int is taken as is; a Generator gives one draw of
-        ``integers(0, 2**63 - 1)``.
-
-    Returns
-    -------
-    int
+    """The base seed of the randomness scheme: a non-negative int as is, or one draw of ``integers(0, 2**63 - 1)``.
 
     Raises
     ------
@@ -193,10 +146,8 @@ def sweep(
 
     Parameters
     ----------
-    protocol : Protocol
     cells : mapping
         ``operator -> grid`` (an operator with no cells is not streamed).
-    n_seeds : int
     demos : DemoSet, optional
         The user's demonstrations instead of synthetic ones.
     model : ExpertModel, optional
@@ -205,10 +156,6 @@ def sweep(
         Default: serial.
     progress : callable, optional
         ``progress(done, total)`` after each finished task (both phases count).
-
-    Returns
-    -------
-    SweepOutput
 
     Raises
     ------
@@ -264,8 +211,6 @@ class SweepRun(Generic[C]):
     ----------
     config : TransmissionConfig or DelayConfig
         The configuration run (``seeds`` capped at the number of user demonstrations).
-    base_seed : int
-    output : SweepOutput
     source : dict
         Where the demonstrations and the model came from, and the predictor sources' fingerprint.
     """
@@ -289,16 +234,11 @@ def run_sweep(
 
     Parameters
     ----------
-    config : TransmissionConfig or DelayConfig
     rng : numpy.random.Generator or int
         The base seed (:func:`base_seed_from`).
     demos, model, executor, progress
         As for :func:`sweep`.  With ``demos`` there are at most
         ``len(demos)`` seeds (each holds out a different demonstration).
-
-    Returns
-    -------
-    SweepRun
     """
     base = base_seed_from(rng)
     n_seeds = config.seeds if demos is None else min(config.seeds, len(demos))

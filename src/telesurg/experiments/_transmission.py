@@ -30,9 +30,8 @@ import numpy as np
 from telesurg._validation import fraction, integer, positive, real
 from telesurg.data import DemoSet
 from telesurg.errors import ConfigError
-from telesurg.experiments._cell import MODES, Cell
+from telesurg.experiments._cell import MODES, Cell, parse_loss_model
 from telesurg.experiments._exec import Executor
-from telesurg.experiments._loss_models import parse_loss_model
 from telesurg.experiments._predictors import PAPER_EKF, PREDICTORS, REFERENCE
 from telesurg.experiments._protocol import OPERATORS, Protocol
 from telesurg.experiments._results import RawScores, SweepResultMixin, run_record, run_record_from_dict

@@ -1,21 +1,7 @@
 """Two-stage tuning of the baselines on a seed's training streams (never on the streams they are scored on).
 
-Stage 1: every tuned baseline's parameters are chosen by
-:func:`telesurg.predict.tune` on the *training* demonstrations' streams,
-impaired at the average-case channel (12 % error, 10 % Bernoulli loss by
-default), once per corruption mode (``bitflip``, ``noise``) and once without
-corruption (``none``, used by the error-free and delay cells); each cell
-uses the values tuned for its mode.
-
-Stage 2 (:func:`tune_damping`): the gated filter's velocity damping
-(``tau_s``, with ``q`` again) is the lowest RMS on the same streams in
-Gilbert-Elliott bursts of 50 ms at the same rates, among the settings that
-cost the average-case channel at most 2 %: damping only matters in gaps the
-Bernoulli channel does not make.
-
-PED's position predictor wraps the gated filter with the gated baseline's
-tuned values; its own grid (the expert's weight) is tuned like a baseline
-when it has more than one value.  PED's force predictor is not tuned.
+Stage 1 tunes every baseline per stream kind and corruption mode at the average-case channel; stage 2
+(:func:`tune_damping`) the gated filter's velocity damping in bursts (``docs/experiments.md``).
 """
 
 from __future__ import annotations
@@ -52,7 +38,6 @@ def tune_baselines(pr: Protocol, r: int, train: DemoSet, model: ExpertModel) -> 
 
     Parameters
     ----------
-    pr : Protocol
     r : int
         The seed (replicate) index: the tuning channels' random streams are
         ``(r, 2, kind, mode)``, ``(r, 5, kind, mode)`` and ``(r, 6, kind, mode, c)``.
@@ -114,9 +99,12 @@ def tune_damping(pr: Protocol, r: int, ki: int, mi: int, name: str, params: dict
                  period: float) -> dict[str, Any]:
     """Stage 2 of a filter's tuning: its damping time (and ``q``) with the other stage-1 values held.
 
+    The lowest RMS in Gilbert-Elliott bursts among the settings within
+    :data:`~telesurg.experiments._grids.DAMPING_TOLERANCE` of the stage-1
+    setting's average-case RMS (the rule: ``docs/experiments.md``).
+
     Parameters
     ----------
-    pr : Protocol
     r, ki, mi : int
         Seed, stream-kind index and mode index (the random streams ``(r, 6, ki, mi, c)``).
     name : str
@@ -129,7 +117,6 @@ def tune_damping(pr: Protocol, r: int, ki: int, mi: int, name: str, params: dict
         The training streams.
     cell : Cell
         The average-case tuning cell (Bernoulli loss).
-    kind : str
     period : float
         Sample period, seconds.
 
@@ -137,19 +124,6 @@ def tune_damping(pr: Protocol, r: int, ki: int, mi: int, name: str, params: dict
     -------
     dict
         The stage-1 values with the chosen ``tau_s`` and ``q``.
-
-    Notes
-    -----
-    A damped velocity matters only in gaps longer than the average-case
-    Bernoulli channel makes (a few ms), so it cannot be identified there.
-    Every setting of ``grid`` is scored on the training streams through that
-    channel and, separately, through the same error and loss in
-    Gilbert-Elliott bursts (:data:`~telesurg.experiments._grids.DAMPING_LOSS_MODEL`);
-    the setting with the lowest bursty RMS among those whose average-case RMS
-    is within :data:`~telesurg.experiments._grids.DAMPING_TOLERANCE` of the
-    stage-1 setting's (undamped, stage-1 ``q``) is kept -- damping may not buy
-    bursts with the average case.  The stage-1 setting is always a candidate,
-    and of tied settings the first in grid order wins.
     """
     fixed = {k: v for k, v in params.items() if k not in grid}
     ref = {k: params.get(k) for k in grid}  # the stage-1 setting: tau_s None, its q
