@@ -1,8 +1,4 @@
-"""Session logs, reading: :func:`read_session`, also of a log whose writer was killed.
-
-The file is read linearly (the mcap package's stream reader, CRCs checked):
-a cut or damaged chunk ends the reading, and everything before it is kept.
-"""
+"""Session logs, reading: :func:`read_session`, also of a log whose writer was killed."""
 
 from __future__ import annotations
 
@@ -14,22 +10,16 @@ import struct
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from functools import cached_property
-from typing import IO, TYPE_CHECKING, Any, cast
+from typing import IO, Any, cast
 
 import numpy as np
 from numpy.typing import NDArray
 
 from telesurg.errors import DataError
-
-if TYPE_CHECKING:
-    pass
 from telesurg.teleop._log_schema import _KINDS, PROCESSES, SESSION_METADATA, PathLike
 
 __all__ = ["SessionRecord", "TopicLog", "read_session"]
 
-
-# ---------------------------------------------------------------------------
-# reading
 
 @dataclass(frozen=True, eq=False)
 class TopicLog:
@@ -39,10 +29,8 @@ class TopicLog:
     ----------
     topic, schema : str
         Topic and schema name (e.g. ``"/slave/wrench"``, ``"telesurg.Wrench"``).
-    log_time_ns : ndarray of int64, shape (n,)
-        When each message was logged (the process clock), ns.
-    t_ns : ndarray of int64, shape (n,)
-        Each message's own sample time (MCAP ``publish_time``), ns.
+    log_time_ns, t_ns : ndarray of int64, shape (n,)
+        When each message was logged (the process clock) and its own sample time (``publish_time``), ns.
     raw : tuple of bytes, shape (n,)
         The JSON of each message.
     """

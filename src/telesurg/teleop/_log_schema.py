@@ -13,15 +13,12 @@ import json
 import math
 import os
 from collections.abc import Mapping, Sequence
-from typing import TYPE_CHECKING, Any, NamedTuple
+from typing import Any, NamedTuple
 
 import numpy as np
 from numpy.typing import NDArray
 
 from telesurg.errors import ConfigError
-
-if TYPE_CHECKING:
-    pass
 
 __all__ = ["FrameTransform", "session_topics"]
 
@@ -37,9 +34,6 @@ SESSION_METADATA = "telesurg.session"
 LOG_LEVELS: dict[str, int] = {"unknown": 0, "debug": 1, "info": 2, "warning": 3, "error": 4, "fatal": 5}
 _COMPRESSIONS = ("lz4", "zstd", "none")
 
-
-# ---------------------------------------------------------------------------
-# schemas
 
 def _obj(title: str, description: str, properties: dict[str, Any], required: Sequence[str] | None = None,
          ) -> dict[str, Any]:
@@ -185,9 +179,6 @@ def session_topics(process: str) -> dict[str, tuple[str, str]]:
     return {kind: (topic.format(p=process), schema) for kind, (topic, schema) in _KINDS.items()}
 
 
-# ---------------------------------------------------------------------------
-# encoding
-
 def _default(obj: Any) -> Any:
     if isinstance(obj, np.ndarray | np.generic):
         return obj.tolist()
@@ -230,8 +221,6 @@ def _time(t_ns: int) -> dict[str, int]:
     return {"sec": sec, "nsec": nsec}
 
 
-# Fixed formatters of the 1 kHz messages.  Each has the dict it must equal
-# (``_*_dict``), used when a number is not finite and as the tests' oracle.
 _COMMAND_FMT = ('{"timestamp":{"sec":%d,"nsec":%d},"position_mm":[%r,%r,%r],'
                 '"orientation_wxyz":[%r,%r,%r,%r],"buttons":%d,"predicted":%s}')
 _WRENCH_FMT = ('{"timestamp":{"sec":%d,"nsec":%d},"force_N":[%r,%r,%r],"torque_Nm":[%r,%r,%r],'
@@ -336,8 +325,7 @@ def rendered_text(t_ns: int, force_N: Floats, mode: str, mode_json: str) -> str:
 
 
 def pose_text(t_ns: int, position_mm: Floats, orientation_wxyz: Floats, frame_id: str, frame_json: str) -> str:
-    """The JSON of a ``foxglove.PoseInFrame``, metres (:meth:`SessionLog.tip_pose`; ``frame_json``: ``frame_id``
-    as JSON)."""
+    """The JSON of a ``foxglove.PoseInFrame``, metres (:meth:`SessionLog.tip_pose`; ``frame_json``: as JSON)."""
     x, y, z = position_mm.tolist() if isinstance(position_mm, np.ndarray) else position_mm
     w, qx, qy, qz = orientation_wxyz.tolist() if isinstance(orientation_wxyz, np.ndarray) else orientation_wxyz
     sec, nsec = divmod(t_ns, _NS)
@@ -350,13 +338,7 @@ def pose_text(t_ns: int, position_mm: Floats, orientation_wxyz: Floats, frame_id
 
 def joints_text(t_ns: int, names: tuple[str, ...], prefixes: list[str], positions_rad: Floats) -> str:
     """The JSON of a ``foxglove.JointStates`` (:meth:`SessionLog.joints`; ``prefixes``: each joint's
-    ``{"name":...,"position":`` text).
-
-    Raises
-    ------
-    ValueError
-        If the numbers of names and positions differ.
-    """
+    ``{"name":...,"position":`` text); ValueError if the numbers of names and positions differ."""
     values = [repr(float(v)) for v in (positions_rad.tolist() if isinstance(positions_rad, np.ndarray)
                                        else positions_rad)]
     if len(values) != len(prefixes):

@@ -19,9 +19,6 @@ from telesurg.teleop._log_schema import PathLike, _finite, session_topics
 __all__ = ["compare_sessions", "export_demonstration_csv", "summarize"]
 
 
-# ---------------------------------------------------------------------------
-# summary
-
 def _flatten(obj: Any, prefix: str = "") -> dict[str, Any]:
     if isinstance(obj, dict):
         out: dict[str, Any] = {}
@@ -190,9 +187,6 @@ def summarize(path: PathLike) -> dict[str, Any]:
     return _finite(out)  # type: ignore[no-any-return]
 
 
-# ---------------------------------------------------------------------------
-# export
-
 def export_demonstration_csv(path_mcap: PathLike, out_csv: PathLike, demo_id: str = "session", *,
                              min_samples: int = 200, contact_force_N: float = 1.0) -> Demonstration:
     """Write a slave log as one demonstration in the CSV contract (``demo,t_s,x_mm,…,tz_Nm``).
@@ -217,8 +211,7 @@ def export_demonstration_csv(path_mcap: PathLike, out_csv: PathLike, demo_id: st
         A slave's session log (a killed one is fine: what was flushed is used).
     out_csv : str or path-like
     demo_id : str, default "session"
-    min_samples : int, default 200
-    contact_force_N : float, default 1.0
+    min_samples, contact_force_N : int, float, default 200, 1.0
         As for :func:`telesurg.data.read_csv`.
 
     Returns

@@ -1,11 +1,4 @@
-"""Session logs, writing: :class:`SessionLog`, one MCAP file per process (see :mod:`telesurg.teleop._log`).
-
-Messages are gathered into MCAP chunks; a timer closes a chunk and hands it
-to the operating system every ``flush_interval_s`` of log time, and a helper
-thread ``fsync``s it, so the 1 kHz loop never waits for the disk and a
-SIGKILL loses at most the last interval.  Optionally every channel is also
-served live to Foxglove over a WebSocket.
-"""
+"""Session logs, writing: :class:`SessionLog` (topics, schemas and durability: :mod:`telesurg.teleop._log`)."""
 
 from __future__ import annotations
 
@@ -15,16 +8,13 @@ import json
 import os
 import threading
 from collections.abc import Mapping, Sequence
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 from numpy.typing import NDArray
 
 from telesurg._clock import Clock, MonotonicClock
 from telesurg._validation import integer, positive
 from telesurg.errors import ConfigError
-
-if TYPE_CHECKING:
-    pass
 from telesurg.teleop._log_live import LiveMirror
 from telesurg.teleop._log_schema import (
     _COMMAND,
@@ -61,9 +51,6 @@ from telesurg.teleop._log_schema import (
 
 __all__ = ["SessionLog"]
 
-
-# ---------------------------------------------------------------------------
-# writing
 
 class _Fsyncer:
     """Runs ``os.fsync(fd)`` in a helper thread whenever asked, so the caller never waits for the disk."""
@@ -204,7 +191,6 @@ class SessionLog:
         self._fsyncer = _Fsyncer(self._file.fileno()) if fsync else None
         self._closed = False
 
-    # ------------------------------------------------------------ set-up
     def _open(self, file: str, overwrite: bool, chunk_size: int, compression: str) -> None:
         from mcap.writer import CompressionType, IndexType, Writer
 
@@ -267,7 +253,6 @@ class SessionLog:
         if self._live is not None:
             self._live.stop()
 
-    # ------------------------------------------------------------ state
     @property
     def live_port(self) -> int | None:
         """Port of the live Foxglove WebSocket server (``ws://host:port``), or None if not live."""
@@ -297,7 +282,6 @@ class SessionLog:
         state = "closed" if self._closed else f"{self._seq} messages"
         return f"SessionLog({self.path!r}, process={self.process!r}, {state})"
 
-    # ------------------------------------------------------------ core
     def _put(self, kind: int, t_ns: int, text: str) -> None:
         data = text.encode()
         now = self.clock.now_ns()
@@ -364,7 +348,6 @@ class SessionLog:
         if fsyncer is not None and fsyncer.error is not None:
             raise fsyncer.error
 
-    # ------------------------------------------------------------ writers
     def _name_json(self, name: str) -> str:
         """``name`` (a mode, a frame, a stream) as a JSON string, encoded once per name."""
         text = self._modes.get(name)
@@ -374,59 +357,35 @@ class SessionLog:
 
     def command(self, t_ns: int, position_mm: Floats, orientation_wxyz: Floats,
                 buttons: int, predicted: bool) -> None:
-        """Log a tool-tip command (``telesurg.Command``).
+        """Log a tool-tip command (``telesurg.Command``; ``predicted``: the packet was missing).
 
         Parameters
         ----------
         t_ns : int
-            Sample time, ns.
+            Sample time, ns (as for every writer).
         position_mm : sequence of float, shape (3,)
         orientation_wxyz : sequence of float, shape (4,)
-            Unit quaternion (w, x, y, z).
+            Unit quaternion.
         buttons : int
             Button bit mask (bit i set: button i pressed).
         predicted : bool
-            True if the slave predicted this command (the packet was missing).
         """
         self._put(_COMMAND, t_ns, command_text(t_ns, position_mm, orientation_wxyz, buttons, predicted))
 
     def wrench(self, t_ns: int, force_N: Floats, torque_Nm: Floats, depth_mm: float) -> None:
         """Log the sensed wrench at the tool and the insertion depth (``telesurg.Wrench``).
 
-        Parameters
-        ----------
-        t_ns : int
-        force_N : sequence of float, shape (3,)
-            Newtons, ``fz > 0`` when the tool pushes into the tissue (the CSV contract).
-        torque_Nm : sequence of float, shape (3,)
-        depth_mm : float
+        ``force_N`` and ``torque_Nm`` (3,): ``fz > 0`` when the tool pushes into the tissue (the CSV contract).
         """
         self._put(_WRENCH, t_ns, wrench_text(t_ns, force_N, torque_Nm, depth_mm))
 
     def prediction(self, t_ns: int, stream: str, mean: Floats,
                    cov: Sequence[Floats] | NDArray[Any]) -> None:
-        """Log a prediction with its covariance (``telesurg.Prediction``).
-
-        Parameters
-        ----------
-        t_ns : int
-        stream : str
-            What is predicted, e.g. ``"position"`` or ``"force"``.
-        mean : array-like, shape (n,)
-        cov : array-like, shape (n, n)
-        """
+        """Log a prediction of a ``stream`` (``"force"``): ``mean`` (n,), ``cov`` (n, n) (``telesurg.Prediction``)."""
         self._put(_PREDICTION, t_ns, prediction_text(t_ns, stream, self._name_json(stream), mean, cov))
 
     def rendered_force(self, t_ns: int, force_N: Floats, mode: str) -> None:
-        """Log the force rendered on the master device (``telesurg.RenderedForce``).
-
-        Parameters
-        ----------
-        t_ns : int
-        force_N : sequence of float, shape (3,)
-        mode : str
-            Rendering mode (e.g. ``"sensed"``, ``"predicted"``, ``"assist"``).
-        """
+        """Log the force (3,) rendered on the master in ``mode``, e.g. ``"PEDA"`` (``telesurg.RenderedForce``)."""
         self._put(_RENDERED, t_ns, rendered_text(t_ns, force_N, mode, self._name_json(mode)))
 
     def safety(self, t_ns: int, from_state: str | enum.Enum, to_state: str | enum.Enum, reason: str) -> None:
@@ -457,28 +416,13 @@ class SessionLog:
                  frame_id: str = "port") -> None:
         """Log the tool-tip pose (``foxglove.PoseInFrame``; stored in metres, as Foxglove expects).
 
-        Parameters
-        ----------
-        t_ns : int
-        position_mm : sequence of float, shape (3,)
-            Tip position in ``frame_id``, mm.
-        orientation_wxyz : sequence of float, shape (4,)
-            Unit quaternion (w, x, y, z); stored in Foxglove's (x, y, z, w) order.
-        frame_id : str, default "port"
-            The frame; :func:`export_demonstration_csv` needs ``"port"``.
+        ``position_mm`` (3,) is in ``frame_id`` (:func:`export_demonstration_csv` needs ``"port"``);
+        ``orientation_wxyz`` (4,) is stored in Foxglove's (x, y, z, w) order.
         """
         self._put(_TIP_POSE, t_ns, pose_text(t_ns, position_mm, orientation_wxyz, frame_id, self._name_json(frame_id)))
 
     def joints(self, t_ns: int, names: Sequence[str], positions_rad: Floats) -> None:
-        """Log joint positions (``foxglove.JointStates``).
-
-        Parameters
-        ----------
-        t_ns : int
-        names : sequence of str, shape (n,)
-        positions_rad : sequence of float, shape (n,)
-            Radians for a revolute joint; metres for a prismatic one (Foxglove's unit).
-        """
+        """Log joint positions (``foxglove.JointStates``): radians, metres for a prismatic joint (Foxglove's unit)."""
         key = tuple(names)
         prefixes = self._joint_names.get(key)
         if prefixes is None:
@@ -487,14 +431,7 @@ class SessionLog:
         self._put(_JOINTS, t_ns, joints_text(t_ns, key, prefixes, positions_rad))
 
     def frame_transforms(self, t_ns: int, transforms: Sequence[FrameTransform]) -> None:
-        """Log frame transforms on ``/tf`` (``foxglove.FrameTransforms``, metres) for Foxglove's 3D panel.
-
-        Parameters
-        ----------
-        t_ns : int
-        transforms : sequence of FrameTransform
-            ``(parent, child, translation_mm, rotation_wxyz)`` each.
-        """
+        """Log :class:`FrameTransform` items on ``/tf`` (``foxglove.FrameTransforms``, metres) for the 3D panel."""
         stamp = _time(t_ns)
         out = []
         for parent, child, translation_mm, rotation_wxyz in transforms:
@@ -508,13 +445,7 @@ class SessionLog:
     def log(self, t_ns: int, level: str | int, message: str) -> None:
         """Log a text message (``foxglove.Log``), named after the process.
 
-        Parameters
-        ----------
-        t_ns : int
-        level : str or int
-            ``"debug"``, ``"info"``, ``"warning"``, ``"error"``, ``"fatal"`` (any
-            case), or Foxglove's number 0-5.
-        message : str
+        ``level``: ``"debug"``, ``"info"``, ``"warning"``, ``"error"``, ``"fatal"`` (any case) or Foxglove's 0-5.
 
         Raises
         ------
@@ -536,15 +467,12 @@ class SessionLog:
                 message: Mapping[str, Any], *, latch: bool = False) -> None:
         """Log a message on a topic of the caller's (a JSON channel registered on its first message).
 
-        For what the fixed writers do not cover, e.g. the robot description
-        Foxglove's 3D panel reads from ``/robot_description``
-        (:func:`telesurg.teleop._foxglove.publish_robot_description`).  Not
-        meant for the 1 kHz loop: the message is a dict encoded with ``json``.
+        For what the fixed writers do not cover, e.g. ``/robot_description``
+        (:func:`telesurg.teleop._foxglove.publish_robot_description`); not for the 1 kHz loop.
 
         Parameters
         ----------
         t_ns : int
-            Sample time, ns (the message's ``publish_time``).
         topic : str
             Must not be one of the log's own topics (:attr:`topics`).
         schema_name : str
