@@ -1,18 +1,7 @@
 """Beyond the paper: one-way delay with jitter at 10 % loss, scored against the *current* truth.
 
-Each packet arrives ``D + J`` after it was sent (``J`` normal with standard
-deviation ``jitter × D``, clipped so nothing arrives before it is sent;
-packets overtaken by a newer one are dropped as stale), on top of 10 %
-Bernoulli loss and no corruption.  At every receive tick the rendered value
-is scored against what is being sent *now*, so a receiver has to predict
-ahead by the delay.  For PED's force stream the ``aux`` is the master's
-current depth, which it knows without delay.
-
-Every predictor of :mod:`telesurg.predict` renders an accepted sample as-is
-and is not told how old it is (``Predictor.step`` has no send-time input),
-so none of them can compensate the delay by itself: what the sweep measures
-is how each copes with stale data and with the gaps that jitter and loss
-leave.  Baselines use the values tuned without corruption (mode ``none``).
+No predictor is told a sample's age, so none can compensate the delay by itself; what the sweep measures
+is described in ``docs/experiments.md``.
 """
 
 from __future__ import annotations
@@ -85,42 +74,17 @@ class DelayConfig(ConfigJSONMixin):
 
     @classmethod
     def smoke(cls) -> DelayConfig:
-        """The tests' configuration (seconds): 2 seeds, delays 0 and 50 ms, expert trajectories only.
-
-        Returns
-        -------
-        DelayConfig
-        """
+        """The tests' configuration (seconds): 2 seeds, delays 0 and 50 ms, expert trajectories only."""
         return cls(delays_ms=(0.0, 50.0), seeds=2, n_demos=4, kmax=3, tuning="smoke", operators=("expert",))
 
     def protocol(self, base_seed: int) -> Protocol:
-        """The shared protocol of these settings.
-
-        Parameters
-        ----------
-        base_seed : int
-
-        Returns
-        -------
-        Protocol
-            Baselines tuned without corruption (mode ``"none"``).
-        """
+        """The shared protocol: baselines tuned without corruption (mode ``"none"``)."""
         return Protocol(base_seed=base_seed, n_demos=self.n_demos, kmax=self.kmax, predictors=self.predictors,
                         operators=self.operators, streams=self.streams, tuning=self.tuning, modes=("none",),
                         delay_cap_s=self.delay_cap_s)
 
     def cells(self, operator: str = "expert") -> tuple[Cell, ...]:
-        """One cell per delay (the same for both operators).
-
-        Parameters
-        ----------
-        operator : {"expert", "novice"}, default "expert"
-
-        Returns
-        -------
-        tuple of Cell
-            Bernoulli loss at ``loss``, no corruption, jitter only with a delay.
-        """
+        """One cell per delay, the same for both operators: Bernoulli ``loss``, no corruption, jitter with a delay."""
         return tuple(Cell(0.0, self.loss, "none", "bernoulli", delay_ms=d, jitter=self.jitter if d else 0.0)
                      for d in self.delays_ms)
 
@@ -139,17 +103,9 @@ class DelayResult(SweepResultMixin):
     source: dict[str, Any] = field(default_factory=dict)
 
     def to_dict(self, *, raw: bool = True) -> dict[str, Any]:
-        """The result as JSON.
+        """The result as JSON, ``{"cells": [{"delay_ms", "jitter", "position_rms_mm": {...}, ...}], ...}``.
 
-        Parameters
-        ----------
-        raw : bool, default True
-            Include the raw per-seed scores (needed by :meth:`from_dict`).
-
-        Returns
-        -------
-        dict
-            ``{"cells": [{"delay_ms", "jitter", "position_rms_mm": {...}, ...}], "novice": {...}, ...}``.
+        With ``raw``, the raw per-seed scores too (needed by :meth:`from_dict`).
         """
         out: dict[str, Any] = {
             **self._json_head("delay"),
@@ -164,14 +120,6 @@ class DelayResult(SweepResultMixin):
     @classmethod
     def from_dict(cls, d: Mapping[str, Any]) -> DelayResult:
         """Rebuild a result saved with ``to_dict(raw=True)``.
-
-        Parameters
-        ----------
-        d : mapping
-
-        Returns
-        -------
-        DelayResult
 
         Raises
         ------
@@ -192,17 +140,8 @@ def run(
 ) -> DelayResult:
     """Run the delay sweep.
 
-    Parameters
-    ----------
-    config : DelayConfig
-    rng : numpy.random.Generator or int
-        The base seed of the randomness scheme.
-    demos, model, executor, progress
-        As for :func:`telesurg.experiments.run_transmission`.
-
-    Returns
-    -------
-    DelayResult
+    ``rng`` (the base seed), ``demos``, ``model``, ``executor`` and ``progress`` are as for
+    :func:`telesurg.experiments.run_transmission`.
 
     Raises
     ------

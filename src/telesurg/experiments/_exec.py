@@ -1,19 +1,7 @@
 """Executors: run independent experiment tasks serially, on local processes or on Dask.
 
-All three take the same top-level (picklable, spawn-safe) task functions and
-return results in task order, so an experiment gives identical results
-whatever runs it: each task derives every random draw from its own
-arguments (see :mod:`telesurg.experiments._transmission`), never from the
-worker's state, and pins BLAS to one thread (reduction order, hence the last
-bits of a sum, can depend on the thread count).
-
-* :class:`SerialExecutor` -- in this process, one task after another.
-* :class:`ProcessExecutor` -- :class:`concurrent.futures.ProcessPoolExecutor`
-  with the ``spawn`` start method (no state inherited from the parent;
-  safe with threads and numba).
-* :class:`DaskExecutor` -- ``distributed.Client.submit`` to an existing
-  cluster (an address such as ``tcp://10.0.0.5:8786``, or a ``Client``).
-  ``dask[distributed]`` is an optional extra, imported only here.
+All three take the same top-level (picklable, spawn-safe) task functions and return results in task
+order, so an experiment gives identical results whatever runs it (``docs/experiments.md``).
 """
 
 from __future__ import annotations
@@ -39,20 +27,9 @@ class Executor(Protocol):
     """Anything with ``map(fn, items, on_done=None) -> list`` (results in item order)."""
 
     def map(self, fn: Callable[[T], R], items: Sequence[T], on_done: Progress | None = None) -> list[R]:
-        """``[fn(item) for item in items]``, in item order, however the calls are spread.
+        """``[fn(item) for item in items]`` in item order, however the calls are spread.
 
-        Parameters
-        ----------
-        fn : callable
-            A top-level (picklable) function of one item.
-        items : sequence
-        on_done : callable, optional
-            ``on_done(n_done, n_total)`` after each finished call.
-
-        Returns
-        -------
-        list
-            The results, in item order.
+        ``fn`` is a top-level (picklable) function; ``on_done(n_done, n_total)`` is called after each call.
         """
         ...
 
@@ -74,13 +51,7 @@ class SerialExecutor:
 
 
 class ProcessExecutor:
-    """Run tasks on ``workers`` local processes (spawned, one BLAS thread each).
-
-    Parameters
-    ----------
-    workers : int
-        Number of worker processes (>= 1).
-    """
+    """Run tasks on ``workers`` (>= 1) local processes, started with ``spawn`` (no state inherited)."""
 
     def __init__(self, workers: int) -> None:
         self.workers = workers
@@ -116,17 +87,13 @@ class ProcessExecutor:
 
 
 class DaskExecutor:
-    """Submit tasks to a Dask ``distributed`` cluster.
+    """Submit tasks to a Dask ``distributed`` cluster (an optional extra; the workers must import this telesurg).
 
     Parameters
     ----------
     address : str or distributed.Client
         Scheduler address (a new client is opened and closed around each
         :meth:`map`), or an existing client (left open).
-
-    Notes
-    -----
-    The workers must be able to import ``telesurg`` (the same version).
     """
 
     def __init__(self, address: Any) -> None:
@@ -183,10 +150,6 @@ def make_executor(
         Local worker processes; ``None`` or 1 runs serially.
     dask_address : str or None
         A Dask scheduler address; takes precedence over ``workers``.
-
-    Returns
-    -------
-    SerialExecutor, ProcessExecutor or DaskExecutor
 
     Raises
     ------

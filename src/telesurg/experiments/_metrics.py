@@ -1,28 +1,4 @@
-"""Scores of one reconstructed stream against what was sent.
-
-``rms``
-    Root-mean-square error over every tick and field of the stream (mm or N),
-    as the paper's section 3.1 ("RMS error between transmitted and received
-    data").
-``puncture_rms``
-    The same over the ticks within ``±window_s`` (50 ms) of a true
-    breakthrough: where the force falls 30-60 N within a millisecond and a
-    gate is most tempted to reject the true step.
-``breakthrough_delays``
-    Force stream: for each true breakthrough, the time from the last sample
-    before the drop to the first rendered sample showing at least half of it
-    (``rendered fz <= before - drop / 2``).  A breakthrough shown in its first
-    post-drop sample scores one sample (1 ms at 1 kHz), the minimum; one not
-    shown within ``cap_s`` scores ``inf`` (so the median is censored, not
-    flattered).
-``false_drops``
-    Force stream: events where the rendered axial force falls by at least
-    ``threshold_N`` (half the median training breakthrough drop) within 5
-    samples, while the truth did not fall by half of that in the same window,
-    and the rendered value lands at least ``threshold_N / 2`` below the truth
-    (so the return from an upward spike is not a drop).  Counted as runs of
-    consecutive samples.
-"""
+"""Scores of one reconstructed stream against what was sent (definitions: ``docs/experiments.md``)."""
 
 from __future__ import annotations
 
@@ -41,17 +17,9 @@ DROP_WINDOW = 5
 
 
 def rms(rec: np.ndarray, truth: np.ndarray) -> float:
-    """Pooled RMS error over every tick and field.
+    """Pooled RMS error of rendered ``rec`` against sent ``truth``, shape (n, d), over every tick and field.
 
-    Parameters
-    ----------
-    rec, truth : ndarray, shape (n, d)
-        Rendered and sent values (mm or N).
-
-    Returns
-    -------
-    float
-        The RMS error, ``inf`` if it overflows (a rendered ``1e38``).
+    ``inf`` if it overflows (a rendered ``1e38``).
     """
     with np.errstate(over="ignore", invalid="ignore"):
         v = float(np.sqrt(np.mean(np.square(rec - truth))))
@@ -59,20 +27,7 @@ def rms(rec: np.ndarray, truth: np.ndarray) -> float:
 
 
 def puncture_mask(n: int, breakthroughs: Sequence[Breakthrough], half_width: int) -> np.ndarray:
-    """Ticks within ``half_width`` samples of a breakthrough's drop sample.
-
-    Parameters
-    ----------
-    n : int
-        Stream length, samples.
-    breakthroughs : sequence of Breakthrough
-    half_width : int
-        Half-width of each window, samples.
-
-    Returns
-    -------
-    ndarray of bool, shape (n,)
-    """
+    """Boolean mask, shape (n,), of the ticks within ``half_width`` samples of a breakthrough's drop sample."""
     mask = np.zeros(n, dtype=bool)
     for b in breakthroughs:
         mask[max(0, b.index - half_width) : min(n, b.index + half_width + 1)] = True
@@ -80,32 +35,19 @@ def puncture_mask(n: int, breakthroughs: Sequence[Breakthrough], half_width: int
 
 
 def puncture_rms(rec: np.ndarray, truth: np.ndarray, mask: np.ndarray) -> float:
-    """RMS error over the masked ticks.
-
-    Parameters
-    ----------
-    rec, truth : ndarray, shape (n, d)
-    mask : ndarray of bool, shape (n,)
-        From :func:`puncture_mask`.
-
-    Returns
-    -------
-    float
-        NaN when the mask is empty (the stream has no breakthrough).
-    """
+    """:func:`rms` over the ticks of ``mask`` (:func:`puncture_mask`); NaN when it is empty (no breakthrough)."""
     if not mask.any():
         return math.nan
     return rms(rec[mask], truth[mask])
 
 
 def breakthrough_delays(rec_fz: np.ndarray, breakthroughs: Sequence[Breakthrough], cap: int) -> np.ndarray:
-    """Rendering delay of each breakthrough (see the module notes).
+    """Rendering delay of each breakthrough: from the last sample before the drop to the first showing half of it.
 
     Parameters
     ----------
     rec_fz : ndarray, shape (n,)
         Rendered axial force, N.
-    breakthroughs : sequence of Breakthrough
     cap : int
         Longest delay searched, samples.
 
@@ -125,19 +67,9 @@ def breakthrough_delays(rec_fz: np.ndarray, breakthroughs: Sequence[Breakthrough
 
 
 def drop_threshold_N(training_drops_N: np.ndarray, fallback_N: float = 10.0) -> float:
-    """The false-drop threshold: half the median training breakthrough drop.
+    """The false-drop threshold, N: half the median training breakthrough drop, ``fallback_N`` without one.
 
-    Parameters
-    ----------
-    training_drops_N : array_like
-        The training set's breakthrough drops, N (non-finite and non-positive values are ignored).
-    fallback_N : float, default 10
-        The threshold when there is no usable drop.
-
-    Returns
-    -------
-    float
-        Threshold, N.
+    Non-finite and non-positive drops are ignored.
     """
     d = np.asarray(training_drops_N, dtype=np.float64)
     d = d[np.isfinite(d) & (d > 0)]
@@ -151,19 +83,10 @@ def _recent_max(x: np.ndarray, w: int) -> np.ndarray:
 
 
 def false_drops(rec_fz: np.ndarray, truth_fz: np.ndarray, threshold_N: float) -> int:
-    """Number of rendered drops the truth did not make (see the module notes).
+    """Number of rendered drops of axial force the truth did not make (runs of consecutive samples).
 
-    Parameters
-    ----------
-    rec_fz, truth_fz : ndarray, shape (n,)
-        Rendered and true axial force, N.
-    threshold_N : float
-        From :func:`drop_threshold_N`.
-
-    Returns
-    -------
-    int
-        Runs of consecutive samples that meet the false-drop condition.
+    A drop is a fall of ``threshold_N`` (:func:`drop_threshold_N`) within :data:`DROP_WINDOW` samples while the
+    truth fell less than half of it, landing at least ``threshold_N / 2`` below the truth.
     """
     if rec_fz.size < 2:
         return 0

@@ -1,55 +1,8 @@
 """Experiment 2 (section 3.2, Tables 1-2, Fig. 8): the simulated novice study of PED haptic assistance.
 
-Design
-------
-``participants`` simulated novices (15), drawn from **one** population
-(:func:`telesurg.teleop.sample_teleoperator`), are randomised into the three
-conditions -- ``NA`` (no haptic feedback), ``HA`` (force reflection), ``PEDA``
-(force reflection + PED assistance) -- in groups of equal size (5), and each
-performs ``trials`` insertions (5) in the closed loop of
-:class:`telesurg.teleop.ClosedLoop` on a fresh surrogate wall each time.  The
-groups differ only in what the master renders: the participant and the
-trials' random draws do not depend on the condition.
-
-Randomness
-----------
-One :class:`numpy.random.SeedSequence` root (from the caller's generator,
-``config.seed`` by default) is spawned into: [0] the expert demonstrations
-(when no model is given), [1] the randomisation of participants to groups
-(``config.assignment_seed`` overrides it), [2 + i] participant ``i``, itself
-spawned into its parameters and one stream per trial.  So participant ``i``
-is the same person whatever group the randomisation puts them in, and every
-trial is reproducible on any executor (serial, local processes, Dask).
-
-Statistics
-----------
-Table 1: group means over all trials (with equal trials per participant,
-the mean of participant means).  Table 2: **exact** Kruskal-Wallis tests,
-overall (3 groups) and pairwise (2 groups), computed on **participant means**
-(one value per participant, 5 per group).  Why participants: the five trials
-of one participant are not independent observations -- they share the
-participant's skill -- so treating 25 trials per group as independent would
-overstate the evidence (pseudo-replication).  Participants were randomised,
-so they are the experimental unit.  The exact null distribution enumerates
-every assignment of the pooled (mid-)ranks to groups of the observed sizes,
-C(15; 5, 5, 5) = 756,756 for the overall test and C(10; 5) = 252 pairwise,
-by a dynamic programme over the groups' rank sums
-(:func:`~telesurg.experiments._stats.kruskal_wallis_exact`).
-
-Counterfactual (optional, ``counterfactual=True``; three times the trials)
--------------------------------------------------------------------------
-A simulation can do what a study cannot: run every participant's trials
-(same person, same patients, same tremor) in all three conditions.  The
-paired differences (participant means, mean +- standard error across
-participants) isolate what the feedback itself does from which participants
-the randomisation put in which group -- with 5 per group, the latter can
-dominate the between-group comparison.
-
-Note on the paper's Table 2: with 5 participants per group the smallest
-attainable exact pairwise p-value is 2/252 = 0.0079; the paper's 0.0041 and
-0.0043 (PEDA vs NA) are below it, so its pairwise tests cannot have been on
-participant means (trials, 25 per group, would allow them).  We report ours
-on participants, and the chi-square approximation on trials alongside.
+Novices from one population are randomised into NA, HA and PEDA and run their trials in the closed loop;
+the design, the randomness scheme, the statistics on participant means and the counterfactual analysis
+are described in ``docs/experiments.md``.
 """
 
 from __future__ import annotations
@@ -81,8 +34,7 @@ if TYPE_CHECKING:
     from telesurg.model import ExpertModel
     from telesurg.teleop import ClosedLoopConfig, TeleoperatorParams, TrialResult
 
-# The groups, metrics, the paper's tables and the exact test live with the result and the statistics;
-# listed here too, so the ``telesurg.experiments.assistance`` namespace keeps every name of Experiment 2.
+# The result's and the statistics' names too: the ``telesurg.experiments.assistance`` namespace keeps them all.
 
 __all__ = [
     "AssistanceConfig",
@@ -100,7 +52,6 @@ __all__ = [
     "run",
 ]
 
-# ============================================================== configuration and plan
 @dataclass(frozen=True)
 class AssistanceConfig:
     """Settings of Experiment 2.
@@ -125,7 +76,7 @@ class AssistanceConfig:
         Seed of the randomisation alone (default: from the study's stream).
     counterfactual : bool, default False
         Also run every participant's trials in the two other conditions
-        (paired analysis, see the module docstring; triples the run time).
+        (paired analysis; triples the run time).
     """
 
     participants: int = 15
@@ -156,21 +107,11 @@ class AssistanceConfig:
 
     @classmethod
     def smoke(cls) -> AssistanceConfig:
-        """A small end-to-end configuration for tests: 6 participants x 2 trials.
-
-        Returns
-        -------
-        AssistanceConfig
-        """
+        """A small end-to-end configuration for tests: 6 participants x 2 trials."""
         return cls(participants=6, trials=2, n_expert_demos=8)
 
     def to_dict(self) -> dict[str, Any]:
-        """The settings as JSON (the expert model and the loop configuration summarised).
-
-        Returns
-        -------
-        dict
-        """
+        """The settings as JSON (the expert model and the loop configuration summarised)."""
         return {
             "participants": self.participants,
             "trials": self.trials,
@@ -213,18 +154,9 @@ def _root(config: AssistanceConfig, rng: np.random.Generator | None) -> np.rando
 
 
 def plan_study(config: AssistanceConfig, rng: np.random.Generator | None = None) -> StudyPlan:
-    """Draw the participants and randomise them into groups (see the module docstring).
+    """Draw the participants and randomise them into groups.
 
-    Parameters
-    ----------
-    config : AssistanceConfig
-    rng : numpy.random.Generator, optional
-        Source of the study's root seed; ``np.random.default_rng`` of
-        ``config.seed``'s sequence when omitted.
-
-    Returns
-    -------
-    StudyPlan
+    ``rng`` gives the study's root seed (``config.seed``'s sequence when omitted).
 
     Raises
     ------
@@ -250,26 +182,9 @@ def plan_study(config: AssistanceConfig, rng: np.random.Generator | None = None)
     return StudyPlan(tuple(participants), groups, tuple(trial_seeds), children[0])
 
 
-# ============================================================== trials (executor tasks)
 @dataclass(frozen=True)
 class _TrialTask:
-    """One trial, as an executor task (picklable: the model travels as ``model_to_dict()``).
-
-    Attributes
-    ----------
-    model : dict
-        The expert model, as ``model_to_dict()``.
-    loop_config : ClosedLoopConfig
-    participant_index : int
-    trial : int
-        The trial's index among the participant's trials.
-    group : {"NA", "HA", "PEDA"}
-        The condition it runs in (the participant's group, or another one in
-        the counterfactual runs).
-    participant : TeleoperatorParams
-    seed : SeedSequence
-        The trial's random stream (the same in every condition).
-    """
+    """One trial, a picklable executor task (``group`` is another than the participant's in counterfactual runs)."""
 
     model: dict[str, Any]
     loop_config: ClosedLoopConfig
@@ -281,13 +196,7 @@ class _TrialTask:
 
 
 def _run_trial_task(task: _TrialTask) -> TrialResult:
-    """Executor task: one trial on a loop of its own (top-level and picklable for spawned workers).
-
-    Nothing is kept between tasks: a trial's result depends on its task
-    alone, whichever worker runs it and whatever ran there before.  Building
-    the loop is cheap next to the trial it runs: the costly part of the first
-    build in a process (compiling the loop's kernels) is not repeated.
-    """
+    """Executor task: one trial on a loop of its own, so its result depends on the task alone."""
     from telesurg.model import model_from_dict
     from telesurg.teleop import ClosedLoop
 
@@ -307,7 +216,6 @@ def _trial_tasks(config: AssistanceConfig, plan: StudyPlan, model_dict: dict[str
     ]
 
 
-# ============================================================== run
 def _model_info(model: ExpertModel) -> dict[str, Any]:
     return {
         "k": {name: int(s.k) for name, s in model.signals_.items()},
@@ -356,15 +264,7 @@ class _Statistics:
 
 
 def _statistics(rows: list[dict[str, Any]], groups: Sequence[str]) -> _Statistics:
-    """Participant means, then group means, the exact tests and task completion.
-
-    Parameters
-    ----------
-    rows : list of dict
-        The study's trials (each participant in their own group).
-    groups : sequence of str
-        Participant ``i``'s group.
-    """
+    """Participant means, group means, the exact tests and task completion of the study's own trials."""
     n = len(groups)
     pmeans: dict[str, dict[str, list[float]]] = {g: {key: [] for key in METRICS.values()} for g in GROUPS}
     for i in range(n):
@@ -404,20 +304,14 @@ def run(
 
     Parameters
     ----------
-    config : AssistanceConfig
     rng : numpy.random.Generator, optional
-        Source of the study's root seed (see the module docstring); defaults
-        to ``config.seed``.
+        Source of the study's root seed; defaults to ``config.seed``.
     executor : Executor, optional
         Runs the trials (:class:`~telesurg.experiments.SerialExecutor`,
         :class:`~telesurg.experiments.ProcessExecutor`, Dask); default: one
         local process per CPU.  Results do not depend on it.
     progress : callable, optional
         ``progress(done, total)`` after each trial.
-
-    Returns
-    -------
-    AssistanceResult
 
     Raises
     ------
@@ -429,13 +323,6 @@ def run(
     The default executor spawns worker processes: in a script, call ``run``
     under ``if __name__ == "__main__":`` (or pass ``SerialExecutor()``).
     Run times are in ``docs/experiments.md``.
-
-    Examples
-    --------
-    >>> from telesurg.experiments import AssistanceConfig, SerialExecutor, run_assistance  # doctest: +SKIP
-    >>> result = run_assistance(AssistanceConfig(participants=6, trials=2), executor=SerialExecutor())  # doctest: +SKIP
-    >>> result.to_dict()["kruskal_wallis"]["overall"]  # doctest: +SKIP
-    {'PD': ..., 'PF': ..., 'DV': ...}
     """
     from telesurg.model import ExpertModel, model_to_dict
     from telesurg.sim import generate_demonstrations

@@ -51,14 +51,7 @@ class RawScores:
     period_s: float
 
     def to_dict(self) -> dict[str, Any]:
-        """The scores as JSON-ready nested lists.
-
-        Returns
-        -------
-        dict
-            The attributes by name; non-finite numbers as ``None`` (a
-            ``None`` delay is a breakthrough never shown).
-        """
+        """The attributes as JSON-ready nested lists, non-finite numbers as ``None`` (a ``None`` delay: never shown)."""
         return {
             "rms": _nested(self.rms), "puncture_rms": _nested(self.puncture_rms),
             "false_drops": _nested(self.false_drops), "delay_samples": [_nested(d) for d in self.delay_samples],
@@ -69,14 +62,6 @@ class RawScores:
     @classmethod
     def from_dict(cls, d: Mapping[str, Any]) -> RawScores:
         """Scores saved with :meth:`to_dict` (``None`` back to ``inf`` or NaN as each score means it).
-
-        Parameters
-        ----------
-        d : mapping
-
-        Returns
-        -------
-        RawScores
 
         Raises
         ------
@@ -114,18 +99,6 @@ def _array(x: Any, missing: float) -> np.ndarray:
 
 def collect(outputs: Sequence[CellsOutput], n_seeds: int, period_s: float) -> RawScores:
     """Stack the cell outputs of one (operator, kind), one per seed, in seed order.
-
-    Parameters
-    ----------
-    outputs : sequence of CellsOutput
-        One per seed, in any order.
-    n_seeds : int
-    period_s : float
-        The stream's sample period, seconds.
-
-    Returns
-    -------
-    RawScores
 
     Raises
     ------
@@ -171,7 +144,6 @@ def summarise_cell(
 
     Parameters
     ----------
-    cell : Cell
     c : int
         The cell's index in the grid.
     raw : mapping
@@ -228,12 +200,7 @@ def _nan_none(x: float) -> float | None:
 
 
 def tuned_summary(tuned: Sequence[Mapping[str, Any]]) -> dict[str, Any]:
-    """Tuned values per stream kind, mode and predictor: each seed's, and the most common setting.
-
-    Parameters
-    ----------
-    tuned : sequence of mapping
-        Per seed, ``kind -> mode -> predictor -> {"params", "rms"}``.
+    """Tuned values per seed (``kind -> mode -> predictor -> {"params", "rms"}``) as one summary.
 
     Returns
     -------
@@ -260,19 +227,7 @@ def tuned_summary(tuned: Sequence[Mapping[str, Any]]) -> dict[str, Any]:
 
 
 def tuned_from_summary(summary: Mapping[str, Any], n_seeds: int) -> list[dict[str, Any]]:
-    """Inverse of :func:`tuned_summary`.
-
-    Parameters
-    ----------
-    summary : mapping
-        As :func:`tuned_summary` returns it.
-    n_seeds : int
-
-    Returns
-    -------
-    list of dict
-        One ``kind -> mode -> predictor -> {"params", "rms"}`` per seed.
-    """
+    """Inverse of :func:`tuned_summary`: one ``kind -> mode -> predictor -> {"params", "rms"}`` per seed."""
     tuned: list[dict[str, Any]] = [{} for _ in range(n_seeds)]
     for kind, modes in summary.items():
         for mode, preds in modes.items():
@@ -287,7 +242,6 @@ def run_record(result: Any, *, raw: bool) -> dict[str, Any]:
 
     Parameters
     ----------
-    result : TransmissionResult or DelayResult
     raw : bool
         Include the raw per-seed scores (needed to rebuild the result).
 
@@ -310,18 +264,6 @@ def run_record(result: Any, *, raw: bool) -> dict[str, Any]:
 
 def run_record_from_dict(d: Mapping[str, Any], experiment: str) -> dict[str, Any]:
     """Keyword arguments shared by the result classes' ``from_dict`` (everything but ``config``).
-
-    Parameters
-    ----------
-    d : mapping
-        A result saved with ``to_dict(raw=True)``.
-    experiment : {"transmission", "delay"}
-        The experiment it must be.
-
-    Returns
-    -------
-    dict
-        ``base_seed``, ``n_seeds``, ``raw``, ``tuned``, ``leakage``, ``seconds`` and ``source``.
 
     Raises
     ------
@@ -354,18 +296,7 @@ class SweepResultMixin:
         return predictors
 
     def summary(self, operator: str = "expert") -> list[dict[str, Any]]:
-        """The cell table of one operator (see DESIGN.md's result JSON).
-
-        Parameters
-        ----------
-        operator : {"expert", "novice"}, default "expert"
-
-        Returns
-        -------
-        list of dict
-            One :func:`summarise_cell` row per cell of the operator's grid
-            (``[]`` if the operator was not streamed).
-        """
+        """The cell table of one operator: a :func:`summarise_cell` row per cell (``[]`` if it was not streamed)."""
         if operator not in self.raw:
             return []
         return [summarise_cell(cell, c, self.raw[operator], self.predictors)

@@ -1,21 +1,7 @@
-"""Summary statistics of per-seed results: means with t intervals, paired differences.
+"""Summary statistics of per-seed and per-participant results: t intervals, paired differences, exact tests.
 
-Every experiment repeats each cell over independent seeds (a fresh set of
-demonstrations, a fresh model fit and a fresh channel draw per seed), so the
-per-seed values are independent and identically distributed, and the
-classical t interval applies:
-
-    mean ± t_{n-1, 1-(1-level)/2} · s / sqrt(n),   s the sample standard deviation (ddof = 1).
-
-Two predictors scored on the *same* seeds (the same demonstrations, model and
-impaired stream) are compared by the per-seed differences ``a_s - b_s``
-(a paired t interval, :func:`paired_difference`): the variation between
-seeds -- one insertion is harder than another -- cancels.
-
-Experiment 2 compares groups of participants by the **exact** Kruskal-Wallis
-test (:func:`kruskal_wallis_exact`): with five participants a group, the
-chi-square approximation of ``scipy.stats.kruskal`` is far from the exact
-null distribution, which is small enough to count.
+Why a t interval over seeds, paired differences, and the exact Kruskal-Wallis test on participant means
+(and how it is counted): ``docs/experiments.md``.
 """
 
 from __future__ import annotations
@@ -55,13 +41,7 @@ class MeanCI:
     n: int
 
     def to_dict(self) -> dict[str, object]:
-        """The interval as JSON.
-
-        Returns
-        -------
-        dict
-            ``{"mean": m, "ci95": [lo, hi]}`` (non-finite numbers as ``None``).
-        """
+        """``{"mean": m, "ci95": [lo, hi]}`` (non-finite numbers as ``None``)."""
         return {"mean": _num(self.mean), "ci95": [_num(self.lo), _num(self.hi)]}
 
 
@@ -93,13 +73,7 @@ class PairedDifference:
         return bool(self.diff.hi < 0.0 or self.diff.lo > 0.0)
 
     def to_dict(self) -> dict[str, object]:
-        """The comparison as JSON.
-
-        Returns
-        -------
-        dict
-            ``{"mean", "ci95", "relative", "wins", "n"}`` (non-finite numbers as ``None``).
-        """
+        """``{"mean", "ci95", "relative", "wins", "n"}`` (non-finite numbers as ``None``)."""
         return {**self.diff.to_dict(), "relative": _num(self.relative), "wins": self.wins, "n": self.n}
 
 
@@ -119,7 +93,6 @@ def mean_ci(values: ArrayLike, level: float = 0.95) -> MeanCI:
 
     Parameters
     ----------
-    values : array_like, shape (n,)
     level : float, default 0.95
         Confidence level, in (0, 1).
 
@@ -154,15 +127,7 @@ def mean_ci(values: ArrayLike, level: float = 0.95) -> MeanCI:
 def paired_difference(a: ArrayLike, b: ArrayLike, level: float = 0.95) -> PairedDifference:
     """Paired comparison of ``a`` against ``b`` over the same seeds.
 
-    Parameters
-    ----------
-    a, b : array_like, shape (n,)
-        Per-seed values of the two predictors, seed ``s`` in position ``s`` of both.
-    level : float, default 0.95
-
-    Returns
-    -------
-    PairedDifference
+    ``a`` and ``b`` hold the two predictors' per-seed values, seed ``s`` in position ``s`` of both.
 
     Raises
     ------
@@ -180,7 +145,6 @@ def paired_difference(a: ArrayLike, b: ArrayLike, level: float = 0.95) -> Paired
     return PairedDifference(mean_ci(d, level), rel, int(np.sum(x < y)), int(x.size))
 
 
-# ============================================================== exact Kruskal-Wallis
 @dataclass(frozen=True)
 class KruskalWallisResult:
     """An exact Kruskal-Wallis test.
@@ -207,33 +171,13 @@ class KruskalWallisResult:
 def kruskal_wallis_exact(*samples: ArrayLike) -> KruskalWallisResult:
     """Exact Kruskal-Wallis test by enumeration of rank assignments (dynamic programme).
 
-    Parameters
-    ----------
-    *samples : array_like
-        Two or more groups of observations (finite).
-
-    Returns
-    -------
-    KruskalWallisResult
+    ``samples`` are two or more groups of finite observations; the method is in ``docs/experiments.md``.
 
     Raises
     ------
     ConfigError
         With fewer than two non-empty groups, non-finite values, all values
         equal, or a problem too large to enumerate.
-
-    Notes
-    -----
-    The statistic depends on an assignment only through the groups' rank
-    sums, ``H = [12 / (N (N+1)) sum R_j^2 / n_j - 3 (N+1)] / C`` (``C`` the tie
-    correction, the same for every assignment), so the null distribution is
-    the distribution of the rank sums over all ``N! / prod n_j!`` equally
-    likely assignments.  It is counted exactly by processing the pooled
-    observations one by one and tracking, for every reachable (count, rank
-    sum) of groups ``1..k-1``, the number of ways to reach it (doubled
-    mid-ranks keep the sums integer when there are ties).  For 3 groups of 5
-    that is 756,756 assignments in ~0.6 M states; the tests check the result
-    against a brute-force enumeration.
 
     Examples
     --------
@@ -279,28 +223,7 @@ def kruskal_wallis_exact(*samples: ArrayLike) -> KruskalWallisResult:
 
 
 def _rank_sum_counts(r2: np.ndarray, sizes: list[int]) -> tuple[np.ndarray, list[int]]:
-    """The dynamic programme of :func:`kruskal_wallis_exact` over groups ``1..k-1`` (group ``k`` takes the rest).
-
-    Parameters
-    ----------
-    r2 : ndarray of int, shape (N,)
-        Doubled mid-ranks of the pooled observations.
-    sizes : list of int
-        The groups' sizes (``k`` of them, summing to ``N``).
-
-    Returns
-    -------
-    final : ndarray, shape (s_max_1 + 1, ..., s_max_{k-1} + 1)
-        ``final[s_1, ..., s_{k-1}]``: the number of assignments in which
-        group ``j`` has the doubled rank sum ``s_j``.
-    s_max : list of int
-        The largest doubled rank sum each of the first ``k - 1`` groups can have.
-
-    Raises
-    ------
-    ConfigError
-        If the table would exceed ``_MAX_DP_STATES`` entries.
-    """
+    """``final[s_1, ..., s_{k-1}]``, the assignments with doubled rank sums ``s_j``, and each sum's maximum."""
     k = len(sizes)
     r_sorted = np.sort(r2)[::-1]
     s_max = [int(np.sum(r_sorted[: sizes[j]])) for j in range(k - 1)]

@@ -1,31 +1,7 @@
-"""Tele-operation streams from a demonstration: what is sent, what each receiver knows.
+"""Tele-operation streams from a demonstration: what is sent, what each receiver knows by itself.
 
-One demonstration gives two streams, each sampled at the recording rate
-(1 kHz for the built-in data), as in the paper's section 3.1:
-
-``position`` (master → slave)
-    The tool-tip position ``[x, y, z]`` in mm.  The receiving slave measures
-    its own axial force every tick (no network), and knows the ``z`` of skin
-    contact once that force has stayed above the contact threshold for
-    :data:`~telesurg.align._depth.CONTACT_HOLD_SAMPLES` samples; that is the
-    ``aux`` of :class:`~telesurg.predict.PEDPositionPredictor`,
-    ``[z_contact_mm, fz_N]`` (``z_contact_mm`` NaN before the slave knows it).
-``force`` (slave → master)
-    The force ``[fx, fy, fz]`` in N.  The receiving master knows its own
-    depth ``z - z_contact`` at every tick: the ``aux`` of
-    :class:`~telesurg.predict.PEDForcePredictor`, ``[depth_mm]``.
-
-A stream starts :data:`APPROACH_S` (100 ms) before skin contact -- the free
-approach carries no information -- and runs to the end of the recording
-(arrest and withdrawal included).  The streamed values are the recorded
-(noisy) samples: the RMS error is between what was sent and what is
-rendered, as in the paper.
-
-Breakthroughs are found in the recorded force with
-:func:`telesurg.align.detect_punctures` (a fall of at least 8 N within 5 ms),
-so the same scoring works on a user's own recordings.  Each is stored as the
-index of the first sample showing half of the drop (the *true drop* sample)
-with the levels before and after.
+The two streams, their ``aux`` inputs, the approach kept before skin contact and how breakthroughs are
+found: ``docs/experiments.md``.
 """
 
 from __future__ import annotations
@@ -80,18 +56,13 @@ class Stream:
 
     Attributes
     ----------
-    kind : {"position", "force"}
-    demo_id : str
-        Id of the demonstration it was cut from.
     fingerprint : str
-        :func:`demo_fingerprint` of that demonstration (leakage checks).
+        :func:`demo_fingerprint` of the demonstration it was cut from (leakage checks).
     truth : ndarray, shape (n, 3)
         What is sent, tick by tick (mm or N).
     aux : ndarray, shape (n, k)
-        What the receiver knows by itself at each tick (see the module notes):
-        ``[z_contact_mm, fz_N]`` for the position stream, ``[depth_mm]`` for the force stream.
-    period_s : float
-        Sample period, seconds.
+        What the receiver knows by itself at each tick: ``[z_contact_mm, fz_N]``
+        for the position stream, ``[depth_mm]`` for the force stream.
     contact : int
         Index of skin contact in the stream.
     breakthroughs : tuple of Breakthrough
@@ -119,17 +90,7 @@ class Stream:
 
 
 def demo_fingerprint(demo: Demonstration) -> str:
-    """A content fingerprint of a demonstration's samples: equal data, equal print (whatever the id).
-
-    Parameters
-    ----------
-    demo : Demonstration
-
-    Returns
-    -------
-    str
-        The first 16 hex digits of the SHA-256 of its time, position, force and torque samples (float64).
-    """
+    """A content fingerprint, whatever the id: 16 hex digits of the SHA-256 of the samples (float64)."""
     h = hashlib.sha256()
     for arr in (demo.t_s, demo.position_mm, demo.force_N, demo.torque_Nm):
         h.update(np.ascontiguousarray(arr, dtype=np.float64).tobytes())
@@ -147,7 +108,7 @@ def _contact_known(fz: NDArray[np.float64], contact_force_N: float) -> int:
 def streams_from_demo(
     demo: Demonstration, *, approach_s: float = APPROACH_S, contact_force_N: float = DEFAULT_CONTACT_FORCE_N
 ) -> dict[str, Stream]:
-    """Cut the position and force streams out of one demonstration.
+    """Cut the position and force streams out of one demonstration: ``{"position": Stream, "force": Stream}``.
 
     Parameters
     ----------
@@ -157,11 +118,6 @@ def streams_from_demo(
         Time kept before skin contact, seconds.
     contact_force_N : float, default 1.0
         Axial force that marks skin contact (as for the expert model).
-
-    Returns
-    -------
-    dict
-        ``{"position": Stream, "force": Stream}``.
 
     Raises
     ------

@@ -1,9 +1,4 @@
-"""What Experiment 2 reports: its groups and metrics, the paper's Tables 1-2, and :class:`AssistanceResult`.
-
-The JSON of a result (:meth:`AssistanceResult.to_dict`) is DESIGN.md's
-``assistance`` shape: ``means``, ``trials`` and ``kruskal_wallis``, plus the
-keys documented there.
-"""
+"""What Experiment 2 reports: its groups and metrics, the paper's Tables 1-2, and :class:`AssistanceResult`."""
 
 from __future__ import annotations
 
@@ -62,8 +57,6 @@ class AssistanceResult:
 
     Attributes
     ----------
-    config : AssistanceConfig
-    plan : StudyPlan
     trials : list of dict
         One row per trial: ``participant``, ``group``, ``trial``, ``PD_mm``,
         ``PF_N``, ``DV_mm``, ``completed`` and the trial's other metrics.
@@ -88,7 +81,6 @@ class AssistanceResult:
         the participants' paired differences (first minus second of the pair).
     seconds : dict
         Wall-clock times (model, trials, statistics, total).
-    executor : str
     """
 
     config: AssistanceConfig
@@ -105,16 +97,11 @@ class AssistanceResult:
     seconds: dict[str, float] = field(default_factory=dict)
     executor: str = ""
 
-    # ------------------------------------------------------------------ derived tables
     def agreement(self) -> dict[str, dict[str, dict[str, Any]]]:
         """Direction of every effect against the paper's Table 1.
 
-        Returns
-        -------
-        dict
-            ``agreement[metric][pair]`` = ``{"ours": d, "paper": d, "agrees": bool}``
-            with ``d`` = mean(first) - mean(second) of the pair (e.g. ``HA_vs_NA``),
-            in mm or N.
+        ``agreement[metric][pair]`` is ``{"ours": d, "paper": d, "agrees": bool}``, ``d`` = mean(first) -
+        mean(second) of the pair (e.g. ``HA_vs_NA``), in mm or N.
         """
         out: dict[str, dict[str, dict[str, Any]]] = {}
         for metric, key in METRICS.items():
@@ -128,14 +115,8 @@ class AssistanceResult:
         return out
 
     def table1(self) -> list[dict[str, Any]]:
-        """Table 1: group means and the overall test, ours next to the paper's.
-
-        Returns
-        -------
-        list of dict
-            One row per metric: ``metric``, ``unit``, ``<group>`` and
-            ``<group>_paper`` means, ``p`` (exact, participant means) and ``p_paper``.
-        """
+        """Table 1, ours next to the paper's: per metric ``metric``, ``unit``, ``<group>``, ``<group>_paper``, ``p``
+        (exact, participant means) and ``p_paper``."""
         rows = []
         for metric, key in METRICS.items():
             row: dict[str, Any] = {"metric": metric, "unit": key.split("_")[1]}
@@ -148,13 +129,7 @@ class AssistanceResult:
         return rows
 
     def table2(self) -> list[dict[str, Any]]:
-        """Table 2: the pairwise tests, ours next to the paper's.
-
-        Returns
-        -------
-        list of dict
-            One row per pair: ``comparison`` and, per metric, ``<metric>`` (exact p) and ``<metric>_paper``.
-        """
+        """Table 2, ours next to the paper's: per pair ``comparison``, ``<metric>`` (exact p), ``<metric>_paper``."""
         rows = []
         for a, b in PAIRS:
             name = f"{a}_vs_{b}"
@@ -166,17 +141,9 @@ class AssistanceResult:
         return rows
 
     def to_dict(self) -> dict[str, Any]:
-        """The result as JSON.
-
-        Returns
-        -------
-        dict
-            DESIGN.md's ``assistance`` JSON (``means``, ``trials``,
-            ``kruskal_wallis``) plus the tests' details, the trial-level
-            chi-square p-values, participant means and summaries, the plan,
-            completion, agreement with the paper, the configuration, the model,
-            the counterfactual analysis (when run), timing and the executor.
-        """
+        """DESIGN.md's ``assistance`` JSON (``means``, ``trials``, ``kruskal_wallis``) plus the tests' details, the
+        trial-level chi-square p-values, participant means and summaries, the plan, completion, agreement with
+        the paper, the configuration, the model, the counterfactual analysis (when run), timing and executor."""
         tests = {
             name: {m: {"H": t.statistic, "p_exact": t.pvalue, "p_chi2": t.pvalue_chi2, "n_assignments": t.n_assignments}
                    for m, t in by_metric.items()}

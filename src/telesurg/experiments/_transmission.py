@@ -1,21 +1,7 @@
 """Experiment 1 of the paper (section 3.1, Fig. 7): transmission errors and packet loss.
 
-The position stream (master → slave) and the force stream (slave → master) of
-a held-out expert insertion, and of a novice-like trajectory no model saw,
-go through a grid of impaired channels -- transmission error {1, 12, 25,
-50} % × loss {5, 10, 20, 30} %, both corruption modes, Bernoulli loss,
-Gilbert-Elliott bursts of mean 20, 50 and 200 ms at the same overall rate,
-and Bernoulli loss plus one 500 ms outage, plus the same losses without
-corruption -- and every predictor reconstructs them.  The protocol (data,
-leave-one-out model, tuning on training data only, common random numbers)
-and the randomness scheme are in :mod:`telesurg.experiments._protocol`; the
-metrics in :mod:`telesurg.experiments._metrics`.
-
-Example
--------
->>> from telesurg.experiments import TransmissionConfig, run_transmission
->>> result = run_transmission(TransmissionConfig.smoke(), 0)        # doctest: +SKIP
->>> result.to_dict()["average_case"]["force_improvement_vs_ekf"]     # doctest: +SKIP
+Every predictor reconstructs the held-out streams through a grid of impaired channels; the grid, the
+protocol and the scores are described in ``docs/experiments.md``.
 """
 
 from __future__ import annotations
@@ -71,7 +57,7 @@ class TransmissionConfig(ConfigJSONMixin):
     losses : tuple of float
         Loss rates.
     modes : tuple of {"bitflip", "noise"}
-        Corruption modes (see :mod:`telesurg.experiments._cell` for sizes).
+        Corruption modes.
     loss_models : tuple of str
         ``"bernoulli"``, ``"ge<ms>"`` (Gilbert-Elliott bursts of that mean at
         the same overall loss), ``"outage<ms>"`` (Bernoulli loss plus one
@@ -87,15 +73,14 @@ class TransmissionConfig(ConfigJSONMixin):
         Synthetic expert demonstrations per seed (the model is fitted on ``n_demos - 1``).
     kmax : int
         Largest K of the expert model's BIC sweep.
-    predictors, streams, operators : tuple of str
     tuning : {"full", "smoke"}
         Baseline tuning grids.
     average_error, average_loss : float
         The paper's average case (12 %, 10 %), also the tuning channel.
     headline_mode : {"bitflip", "noise"}
-        Corruption mode of the headline average-case figures.  ``noise`` by
-        default: with ``bitflip`` the paper-style EKF renders values up to
-        1e38, so any improvement over it rounds to 100 %.
+        Corruption mode of the headline average-case figures (``noise``: with
+        ``bitflip`` the paper-style EKF renders values up to 1e38, so any
+        improvement over it rounds to 100 %).
     puncture_window_s : float
         Half-width of the puncture windows, seconds.
     """
@@ -144,40 +129,20 @@ class TransmissionConfig(ConfigJSONMixin):
 
     @classmethod
     def smoke(cls) -> TransmissionConfig:
-        """The tests' configuration (seconds): 2 seeds, 4 demonstrations, 12 % error × 10 % loss, 2 loss models.
-
-        Returns
-        -------
-        TransmissionConfig
-        """
+        """The tests' configuration (seconds): 2 seeds, 4 demonstrations, 12 % error × 10 % loss, 2 loss models."""
         return cls(errors=(0.12,), losses=(0.10,), modes=("bitflip",), loss_models=("bernoulli", "ge50"),
                    include_clean=False, novice_errors=(0.12,), seeds=2, n_demos=4, kmax=3, tuning="smoke",
                    headline_mode="bitflip")
 
     @classmethod
     def quick(cls) -> TransmissionConfig:
-        """The demo's configuration (``telesurg demo``): 4 seeds, the 12 % column, every loss model, expert only.
-
-        Returns
-        -------
-        TransmissionConfig
-        """
+        """The demo's configuration (``telesurg demo``): 4 seeds, the 12 % column, every loss model, expert only."""
         return cls(errors=(0.12,), losses=(0.10, 0.30), modes=("bitflip", "noise"),
                    include_clean=False, novice_errors=(), seeds=4, n_demos=6, kmax=6, tuning="full",
                    operators=("expert",))
 
     def protocol(self, base_seed: int) -> Protocol:
-        """The shared protocol of these settings.
-
-        Parameters
-        ----------
-        base_seed : int
-
-        Returns
-        -------
-        Protocol
-            Tuned at the average case, once per mode of the grid (and ``"none"`` with ``include_clean``).
-        """
+        """The shared protocol: tuned at the average case per mode (and ``"none"`` with ``include_clean``)."""
         modes = tuple(m for m in MODES if m in self.modes or (m == "none" and self.include_clean))
         return Protocol(base_seed=base_seed, n_demos=self.n_demos, kmax=self.kmax, predictors=self.predictors,
                         operators=self.operators, streams=self.streams, tuning=self.tuning,
@@ -187,14 +152,7 @@ class TransmissionConfig(ConfigJSONMixin):
     def cells(self, operator: str = "expert") -> tuple[Cell, ...]:
         """The grid for one operator, in table order (loss model, mode, error, loss).
 
-        Parameters
-        ----------
-        operator : {"expert", "novice"}, default "expert"
-            The novice runs only the errors of ``novice_errors``.
-
-        Returns
-        -------
-        tuple of Cell
+        The novice runs only the errors of ``novice_errors``.
 
         Raises
         ------
@@ -221,9 +179,6 @@ class TransmissionResult(SweepResultMixin):
 
     Attributes
     ----------
-    config : TransmissionConfig
-    base_seed : int
-    n_seeds : int
     raw : dict
         ``operator -> stream kind -> RawScores`` (axes: seed, cell, predictor).
     tuned : list of dict
@@ -249,41 +204,16 @@ class TransmissionResult(SweepResultMixin):
     source: dict[str, Any] = field(default_factory=dict)
 
     def cells(self, operator: str = "expert") -> tuple[Cell, ...]:
-        """The grid of one operator, in table order (:meth:`TransmissionConfig.cells`).
-
-        Parameters
-        ----------
-        operator : {"expert", "novice"}, default "expert"
-
-        Returns
-        -------
-        tuple of Cell
-        """
+        """The grid of one operator, in table order (:meth:`TransmissionConfig.cells`)."""
         return self.config.cells(operator)
 
     def find(self, operator: str = "expert", **match: Any) -> list[tuple[int, Cell]]:
-        """Cells of one operator whose attributes equal ``match``.
-
-        Parameters
-        ----------
-        operator : {"expert", "novice"}, default "expert"
-        **match
-            Cell attributes and values, e.g. ``error=0.12, loss_model="ge50"``.
-
-        Returns
-        -------
-        list of (int, Cell)
-            Each matching cell with its index in the grid.
-        """
+        """``(index, cell)`` of each cell of one operator whose attributes equal ``match`` (``error=0.12, ...``)."""
         return [(c, cell) for c, cell in enumerate(self.cells(operator))
                 if all(getattr(cell, k) == v for k, v in match.items())]
 
     def average_case(self, operator: str = "expert") -> dict[str, Any] | None:
         """Improvement of PED over the paper-style EKF at the average case (Bernoulli loss).
-
-        Parameters
-        ----------
-        operator : {"expert", "novice"}, default "expert"
 
         Returns
         -------
@@ -329,17 +259,8 @@ class TransmissionResult(SweepResultMixin):
         return out
 
     def to_dict(self, *, raw: bool = True) -> dict[str, Any]:
-        """The result as JSON: DESIGN.md's ``transmission`` shape plus tuning, leakage and (optionally) raw scores.
-
-        Parameters
-        ----------
-        raw : bool, default True
-            Include the raw per-seed scores (needed by :meth:`from_dict`).
-
-        Returns
-        -------
-        dict
-        """
+        """The result as JSON: DESIGN.md's ``transmission`` shape plus tuning, leakage and, with ``raw``, the raw
+        per-seed scores (needed by :meth:`from_dict`)."""
         out: dict[str, Any] = {
             **self._json_head("transmission"),
             "cells": self.summary("expert"),
@@ -353,14 +274,6 @@ class TransmissionResult(SweepResultMixin):
     @classmethod
     def from_dict(cls, d: Mapping[str, Any]) -> TransmissionResult:
         """Rebuild a result saved with ``to_dict(raw=True)`` (tables and figures from saved results).
-
-        Parameters
-        ----------
-        d : mapping
-
-        Returns
-        -------
-        TransmissionResult
 
         Raises
         ------
@@ -405,7 +318,6 @@ def run(
 
     Parameters
     ----------
-    config : TransmissionConfig
     rng : numpy.random.Generator or int
         The base seed of the randomness scheme (a Generator gives one draw).
         The same base seed gives the same result on any executor.
@@ -421,10 +333,6 @@ def run(
         Default: serial, in this process.
     progress : callable, optional
         ``progress(done, total)`` after each finished task.
-
-    Returns
-    -------
-    TransmissionResult
 
     Raises
     ------
