@@ -1,17 +1,7 @@
-"""Replay a user's recording through the impaired channel: every method's RMS error (``telesurg replay``).
+"""Replay a user's recording both ways through one impaired channel: every method's RMS error (``telesurg replay``).
 
-Both directions of the link are replayed: the positions master → slave and
-the force slave → master (``[fx, fy, fz]``; PED predicts the force, so the
-torque fields are not scored).  Every demonstration in the file is streamed
-from 100 ms before its skin contact; the RMS error is pooled over all of
-them.  The baselines use :data:`REPLAY_PARAMS` -- the settings the tuning of
-the transmission experiment chose most often on synthetic expert training
-demonstrations -- since a replay has no training data of its own; PED uses
-the given model.
-
-Randomness: stream ``kind`` of demonstration ``i`` is impaired with
-``SeedSequence(seed, spawn_key=(i, kind_index))``
-(:func:`~telesurg.experiments._protocol.stream_rng`).
+The baselines run with :data:`REPLAY_PARAMS`, since a replay has no training data to tune on; what is
+streamed and scored is described in ``docs/experiments.md``.
 """
 
 from __future__ import annotations
@@ -60,7 +50,6 @@ REPLAY_PARAMS: dict[str, dict[str, dict[str, dict[str, Any]]]] = {
 }
 
 
-
 def replay_cell(
     *,
     loss: float,
@@ -71,21 +60,10 @@ def replay_cell(
     jitter: float = 0.1,
     seed: int = 0,
 ) -> Cell:
-    """The channel a replay with these arguments runs, after checking them.
+    """The channel :func:`replay` runs with these arguments (the same), after checking them.
 
-    The command line calls it before it reads any file.  The messages name
-    the command line's options (``--loss``, ``--burst-ms``, ...).
-
-    Parameters
-    ----------
-    loss, error, mode, burst_ms, delay_ms, jitter, seed
-        As for :func:`replay`.
-
-    Returns
-    -------
-    Cell
-        Mode ``"none"`` when ``error`` is 0; loss model ``"ge<burst_ms>"``
-        with a burst, else ``"bernoulli"``; jitter only with a delay.
+    The command line calls it before it reads any file; the messages name its options (``--loss``, ...).
+    Mode ``"none"`` when ``error`` is 0; loss model ``"ge<burst_ms>"`` with a burst, else ``"bernoulli"``.
 
     Raises
     ------
@@ -121,9 +99,6 @@ def replay(
 
     Parameters
     ----------
-    model : ExpertModel
-    demos : DemoSet
-        The recording(s), in the demonstration CSV format.
     loss, error : float
         Loss rate and transmission-error rate, in [0, 1].
     mode : {"bitflip", "noise"}
@@ -133,7 +108,6 @@ def replay(
     delay_ms : float
         One-way delay, ms, with normal jitter of ``jitter × delay``; RMS is
         then against the current truth.
-    seed : int
 
     Returns
     -------
@@ -167,10 +141,8 @@ def replay(
             rng = stream_rng(seed, i, ki)
             imp = with_handshake(impair(s.truth, config, rng), s.truth)
             st = imp.stats
-            counts[kind]["sent"] += st.sent
-            counts[kind]["lost"] += st.lost
-            counts[kind]["delivered"] += st.delivered
-            counts[kind]["corrupted"] += st.corrupted
+            for key in counts[kind]:
+                counts[kind][key] += getattr(st, key)
             for name in PREDICTORS:
                 pred = build_predictor(name, kind, params[kind], model)
                 rec = run_stream(pred, imp, s.t_s, aux=s.aux if name == "ped" else None)
