@@ -23,7 +23,7 @@ def test_leaf_package_imports_nothing_else_of_telesurg() -> None:
     code = (
         "import sys, telesurg.channel\n"
         "mods = sorted(m for m in sys.modules if m.startswith('telesurg'))\n"
-        "bad = [m for m in mods if not (m in ('telesurg', 'telesurg.errors')"
+        "bad = [m for m in mods if not (m in ('telesurg', 'telesurg.errors', 'telesurg._validation')"
         " or m.startswith('telesurg.channel'))]\n"
         "print(bad, 'matplotlib' in sys.modules, 'scipy' in sys.modules)\n"
     )

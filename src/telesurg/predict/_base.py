@@ -220,6 +220,8 @@ class LanePredictor(Predictor):
         self._d = self._lanes.shape[0]
         self._out = np.empty(self._d)
         self._none = np.full(self._d, np.nan)
+        # compile (or load from numba's cache) now, on copies: start-up work, not the first tick's
+        kernel(self._hdr.copy(), self._lanes.copy(), 0.0, self._none, self._out)
         self.accepted = False
         self._ready = True
 
@@ -270,8 +272,13 @@ class RecordPredictor(Predictor):
         self._gmr, self._layout = buffers
         self._rendered = state[out_at : out_at + 3]  # views: what the tick writes
         self._accepted_flags = state[acc_at : acc_at + 3]
+        self._warm_up()  # compile (or load from numba's cache) at start-up, not in the first tick
         self.accepted = True
         self._ready = True
+
+    def _warm_up(self) -> None:
+        """One call of the compiled step on copies of the state (subclasses know its arguments)."""
+        raise NotImplementedError
 
     def _checked(self) -> np.ndarray:
         if not self._ready:

@@ -160,6 +160,10 @@ class PEDForcePredictor(RecordPredictor):
         s[pk.F_COV : pk.F_COV + 9] = (np.eye(3) * noise**2).ravel()
         self._start_record(pk.ped_force_step, s, p, self._pack.buffers, pk.F_OUT, pk.F_ACC)
 
+    def _warm_up(self) -> None:
+        self._step_kernel(self._state.copy(), self._params, self._gmr, self._layout, 0.0, math.nan, False,
+                          self._rendered.copy())
+
     @property
     def cov(self) -> np.ndarray:
         from ._ped_kernel import F_COV

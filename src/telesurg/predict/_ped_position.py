@@ -141,6 +141,10 @@ class PEDPositionPredictor(RecordPredictor):
         s[pk.Q_ACC : pk.Q_ACC + 3] = 1.0
         self._start_record(pk.ped_position_step, s, p, self._pack.buffers, pk.Q_OUT, pk.Q_ACC)
 
+    def _warm_up(self) -> None:
+        self._step_kernel(self._state.copy(), self._params, self._hdr.copy(), self._lanes.copy(), self._gmr,
+                          self._layout, 0.0, np.full(3, np.nan), False, math.nan, math.nan)
+
     @property
     def cov(self) -> np.ndarray:
         self._checked()
