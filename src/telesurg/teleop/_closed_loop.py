@@ -12,30 +12,15 @@ fixed delay lines (the channel), with simulated devices at both ends::
                      ──► trocar tip ──► layered tissue (punctures, friction) ──► sensed wrench
                      ──► STATE
 
-* The hand (:class:`~telesurg.teleop.Teleoperator` in a
-  :class:`~telesurg.teleop.SimulatedMaster`) is a mass on the operator's
-  impedance; the force the master renders adds to its dynamics, integrated
-  semi-implicitly (damping implicit) at the loop rate.
-* The master's joints come from the stylus pose by the PHANToM's closed-form
-  inverse kinematics (:func:`telesurg.kinematics.master_q_from_stylus_pose_into`,
-  the compiled form that :func:`~telesurg.kinematics.master_q_from_stylus_pose` calls); the
-  command is :class:`~telesurg.kinematics.MasterSlaveMapping`'s tool-tip pose
-  in the port frame plus the master's wrist roll; the slave derives the IK's
-  null-space wrist target (the paper's joint constraints) from it.
-* The slave is a stiff position servo: its joints are the IK solution,
-  warm-started from the last tick; the trocar tip is its forward kinematics.
-  Its roll rate about the trocar axis drives the tissue's twisting friction.
-* The sensor reads the tissue's wrench (the tool's load on the tissue); the
-  master renders it in the chosen mode (:class:`~telesurg.haptics.HapticRenderer`:
-  scaling, PED assistance with one GMR query, saturation, passivity guard).
-  What the operator sees (the tip, skin contact, the breakthrough) is derived
-  by the master station from the received ``STATE``.
-* Delays: one tick each way by default (the paper's 1 kHz UDP link on a
-  100 Mb/s LAN).  The master runs first in a tick, so the freshest state it
-  can have is the previous tick's: a feedback delay of 0 acts as 1.  Both
-  delay lines start full of the first messages (the state and command of
-  the engaged, resting arms).  Messages pass as they are (float64 named
-  tuples); the live link's float32 wire is not modelled here.
+The devices are :mod:`telesurg.teleop._devices`' simulated ones (the hand of
+a :class:`~telesurg.teleop.Teleoperator`, the stiff position-servoed arm in
+the tissue, the Nano25); what each station derives from the other's message
+is in :mod:`telesurg.teleop._stations`.  Delays: one tick each way by default
+(the paper's 1 kHz UDP link on a 100 Mb/s LAN).  The master runs first in a
+tick, so the freshest state it can have is the previous tick's: a feedback
+delay of 0 acts as 1.  Both delay lines start full of the engaged, resting
+ends' first messages.  Messages pass as they are (float64 named tuples); the
+live link's float32 wire is not modelled here.
 
 Everything the three conditions share is identical -- the participant, the
 trial's random draws (patient, tremor, drift, phases), the visual feedback;
@@ -107,12 +92,9 @@ class ClosedLoopConfig:
     command_delay_steps, feedback_delay_steps : int, default 1
         Transport delay master -> slave and slave -> master, ticks (>= 0).
     motion_scale : float, default 0.5 (``telesurg.kinematics.DEFAULT_MOTION_SCALE``)
-        Slave motion per master motion.
-    scaling : ForceScaling, optional
-        Slave-to-master wrench scaling and the device's limits (default ``ForceScaling()``).
-    assistance : AssistanceParams, optional
-        The PED assistance law (default ``AssistanceParams()``; its
-        ``motion_scale`` is set to this one's).
+    scaling : ForceScaling, default ForceScaling()
+    assistance : AssistanceParams, default AssistanceParams()
+        Its ``motion_scale`` is set to this one's.
     passivity : bool, default True
         Run the passivity controller (HA and PEDA).
     trace_every : int, default 10
@@ -186,12 +168,8 @@ class TrialResult:
     Attributes
     ----------
     mode : FeedbackMode
-    penetration_depth_mm : float
-        PD: deepest tip ``z``, mm.
-    peak_force_N : float
-        PF: largest ``|F|`` at the slave, N.
-    deviation_mm : float
-        DV: largest lateral distance from the expert mean trajectory in the tissue, mm.
+    penetration_depth_mm, peak_force_N, deviation_mm : float
+        PD, PF and DV (module docstring), mm, N, mm.
     completed : bool
         The trocar went through the wall.
     finished : bool
@@ -207,17 +185,11 @@ class TrialResult:
     punctures : tuple of PunctureEvent
     pops_felt : int
         Pops the operator felt (HA, PEDA).
-    assistance_fraction : float
-        Fraction of ticks with an assistance constraint active (PEDA).
-    saturated_fraction : float
-        Fraction of ticks with the rendered force at the device limit.
-    passivity_fraction : float
-        Fraction of ticks in which the passivity controller acted.
-    master_unreachable_fraction : float
-        Fraction of ticks with the hand outside the master's reach.
-    ik_unconverged_fraction : float
-        Fraction of ticks in which the slave IK did not reach its tolerances
-        (10 um, 1e-4 rad) within its iterations.
+    assistance_fraction, saturated_fraction, passivity_fraction : float
+        Fractions of ticks with an assistance constraint active (PEDA), the rendered force at the device
+        limit, the passivity controller acting.
+    master_unreachable_fraction, ik_unconverged_fraction : float
+        Fractions of ticks with the hand outside the master's reach, the slave IK short of its tolerances.
     energy_J, dissipated_J : float
         Final observed energy of the master port and the energy dissipated by the guard, J.
     trace : ndarray, shape (n, len(TRACE_COLUMNS))
@@ -293,11 +265,9 @@ class ClosedLoop:
 
     Attributes
     ----------
-    master_device : SimulatedMaster
-    slave_device : SimulatedSlave
+    master_device, slave_device : SimulatedMaster, SimulatedSlave
     stations : dict
-        One :class:`~telesurg.teleop.MasterStation` per :class:`~telesurg.haptics.FeedbackMode`
-        (each with its renderer), all on ``master_device``.
+        One :class:`~telesurg.teleop.MasterStation` per :class:`~telesurg.haptics.FeedbackMode`, on ``master_device``.
     slave_station : SlaveStation
 
     Notes
@@ -368,7 +338,6 @@ class ClosedLoop:
         }
         self.slave_station = SlaveStation(self.slave_device, self.ik, mapping=self.mapping, start_ik=self._ik_start)
 
-    # ------------------------------------------------------------------ helpers
     def hand_from_tip_mm(self, tip_in_port_mm: NDArray[np.float64]) -> NDArray[np.float64]:
         """Hand displacement (master mm, port axes) that maps to a trocar-tip position (port, mm)."""
         from telesurg.teleop._devices import hand_from_tip_mm
@@ -376,10 +345,7 @@ class ClosedLoop:
         return hand_from_tip_mm(self.mapping, tip_in_port_mm)
 
     def slave_target(self, hand_mm: NDArray[np.float64], roll_rad: float = 0.0) -> tuple[NDArray, NDArray, NDArray]:
-        """Master joints and the slave's IK target for a hand position and stylus roll (checked helper, for tests).
-
-        The stations' chain: the stylus pose of the hand, the master station's
-        command, the slave station's targets.
+        """Master joints and the slave's IK target for a hand position and stylus roll (through the stations' chain).
 
         Returns
         -------
@@ -408,7 +374,6 @@ class ClosedLoop:
         q_m = out[8:14].copy()
         return q_m, position, rotation
 
-    # ------------------------------------------------------------------ a trial
     def run_trial(
         self,
         participant: TeleoperatorParams,
@@ -441,7 +406,7 @@ class ClosedLoop:
         Raises
         ------
         ConfigError
-            On invalid arguments.
+            On an unknown mode or an argument of the wrong type.
         """
         from telesurg.haptics import FeedbackMode
 

@@ -15,17 +15,8 @@ OpenHaptics HD API and :class:`~telesurg.teleop.PhantomMaster` report them.
 
 Returned arrays are the device's own buffers, valid until its next
 ``servo_*`` call (no copies on the 1 kHz path); copy them to keep them.
-
-Simulated devices
------------------
-* :class:`SimulatedSlave`: the 8-DOF arm of ``kinematics`` (URDF, pinocchio)
-  as a stiff position servo, the trocar tip in the layered abdominal wall of
-  :class:`telesurg.sim.LayeredTissue`, and an ATI Nano25-like sensor reading
-  the tissue's wrench (optionally with its noise, quantisation and range).
-* :class:`SimulatedMaster`: the simulated novice (:class:`Teleoperator`) and
-  the hand's impedance holding the PHANToM's stylus.
-* :class:`ReplayMaster`: a recorded demonstration replayed as the hand's
-  trajectory (kinematic: what is rendered is recorded, not felt).
+The simulated devices are :class:`SimulatedSlave`, :class:`SimulatedMaster`
+and :class:`ReplayMaster`.
 """
 
 from __future__ import annotations
@@ -140,10 +131,8 @@ def hand_from_tip_mm(mapping: MasterSlaveMapping, tip_in_port_mm: ArrayLike) -> 
 
 def start_operator(params: TeleoperatorParams, mapping: MasterSlaveMapping, rng: np.random.Generator, dt_s: float,
                    n_steps: int) -> tuple[Teleoperator, NDArray[np.float64]]:
-    """A simulated operator for one trial, reset at the start of the task, and where its hand starts.
-
-    The hand starts where the trocar tip is at the operator's start height above the skin entry
-    point (port ``(0, 0, start_z_mm)``); the trial's draws (drift, tremor, phases) come from ``rng``.
+    """A simulated operator for one trial (its draws from ``rng``), reset with the tip at its start height
+    above the entry point (port ``(0, 0, start_z_mm)``), and where its hand starts.
 
     Returns
     -------
@@ -165,23 +154,20 @@ class SimulatedSlave:
 
     Parameters
     ----------
-    robot : RobotModel, optional
-        The arm (default :func:`telesurg.kinematics.load_slave`).
-    mapping : MasterSlaveMapping, optional
+    robot : RobotModel, default load_slave()
+    mapping : MasterSlaveMapping, default MasterSlaveMapping()
         Where the port (the patient's insertion frame, in which the tissue
-        lives) is in the arm's base frame (default ``MasterSlaveMapping()``).
+        lives) is in the arm's base frame.
     dt_s : float, default 1e-3
         Servo period, s.
 
     Notes
     -----
-    A stiff position servo: :meth:`servo_jp` puts the joints at ``q``; the
-    trocar tip is their forward kinematics, the tool's roll rate about the
-    trocar axis drives the tissue's twisting friction, and the tissue
-    (:meth:`telesurg.sim.LayeredTissue.step_unchecked`) advances one period.
-    The sensor reads the tissue's wrench -- exactly, or with the Nano25's
-    noise (one count, Gaussian), quantisation to its resolution and its
-    range when :meth:`reset` is given a generator.
+    A stiff position servo: the trocar tip is the forward kinematics of the
+    joints, the tool's roll rate drives the tissue's twisting friction, and
+    the tissue advances one period per :meth:`servo_jp`.  The sensor reads the
+    tissue's wrench exactly, or with the Nano25's noise (one count, Gaussian),
+    resolution and range when :meth:`reset` is given a generator.
     """
 
     def __init__(self, *, robot: RobotModel | None = None, mapping: MasterSlaveMapping | None = None,
@@ -216,7 +202,6 @@ class SimulatedSlave:
         self._ik: Any = None
         self._place()  # compile now, on the pose type pinocchio returns
 
-    # ------------------------------------------------------------------ set-up
     def reset(self, tissue: LayeredTissue | TissueParams, q: ArrayLike, *,
               noise_rng: np.random.Generator | None = None) -> None:
         """A new patient, the arm placed at ``q`` (not moved through the tissue), the sensor at zero.
@@ -224,13 +209,11 @@ class SimulatedSlave:
         Parameters
         ----------
         tissue : LayeredTissue or TissueParams
-            The abdominal wall (a ``LayeredTissue`` is used as it is, and can be
-            inspected during and after the trial: :attr:`tissue`).
+            The abdominal wall (a ``LayeredTissue`` is used as it is: :attr:`tissue`).
         q : array_like, shape (n,)
             Joints to start from (within the limits).
         noise_rng : numpy.random.Generator, optional
-            Source of the sensor's noise; without it the sensor reads the
-            tissue's wrench exactly.
+            Source of the sensor's noise; without it the reading is exact.
         """
         if isinstance(tissue, TissueParams):
             tissue = LayeredTissue(tissue)
@@ -280,18 +263,14 @@ class SimulatedSlave:
     def servo_jp(self, q: NDArray[np.float64]) -> None:
         """Joints to ``q`` (the position servo is stiff), then one period of the tissue and the sensor.
 
-        Unchecked (the 1 kHz path): ``q`` must be (8,) float64 within the limits
-        (as the IK returns it).
+        Unchecked (the 1 kHz path): ``q`` must be (8,) float64 within the limits (as the IK returns it).
         """
         tissue = self._tissue
         if tissue is None:
             raise ConfigError("SimulatedSlave: call reset(tissue, q) first")
         self._q = q
-        self._fk(self._pm, self._pd, q)
-        self._pose = pose = self._upd(self._pm, self._pd, self._fid).homogeneous
-        tip = self._tip
-        self._tip_kernel(pose, self._geo, tip)
-        x, y, z, roll = tip.tolist()
+        self._place()
+        x, y, z, roll = self._tip.tolist()
         droll = roll - self._roll
         if droll > math.pi:
             droll -= 2.0 * math.pi
@@ -338,21 +317,19 @@ class SimulatedMaster:
 
     Parameters
     ----------
-    mapping : MasterSlaveMapping, optional
-        The master reference and the port's axes (default ``MasterSlaveMapping()``).
+    mapping : MasterSlaveMapping, default MasterSlaveMapping()
+        The master reference and the port's axes.
     dt_s : float, default 1e-3
         Servo period, s.
 
     Notes
     -----
-    The hand and stylus are one mass on the operator's impedance around the
-    reference the operator (:class:`~telesurg.teleop.Teleoperator`) moves; the
-    rendered force adds to its dynamics, integrated semi-implicitly (damping
-    implicit) each :meth:`servo_cf`.  The hand's state is kept as the
-    operator model has it (mm of master motion from the reference, in port
-    axes); the stylus pose is the master reference plus that displacement,
-    turned by the operator's roll about the stylus axis.  The operator sees
-    the site through :meth:`observe` (the master station calls it).
+    Hand and stylus are one mass on the impedance of the
+    :class:`~telesurg.teleop.Teleoperator`; the rendered force adds to its
+    dynamics, integrated semi-implicitly (damping implicit) each
+    :meth:`servo_cf`.  The hand's state is the operator model's (mm of master
+    motion from the reference, port axes); the stylus pose is the reference
+    plus that displacement, turned by the operator's roll.
     """
 
     def __init__(self, *, mapping: MasterSlaveMapping | None = None, dt_s: float = 1e-3) -> None:
@@ -371,11 +348,8 @@ class SimulatedMaster:
         self._state_kernel(0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, self._geo, self._pose, self._twist)  # compile
 
     def reset(self, operator: Teleoperator, hand_mm: ArrayLike) -> None:
-        """Start a trial: ``operator`` (already :meth:`~Teleoperator.reset`) holds the stylus at ``hand_mm``.
-
-        ``hand_mm`` (3,): the hand's displacement from the master reference,
-        mm of master motion in port axes (e.g. ``ClosedLoop.hand_from_tip_mm``).
-        """
+        """Start a trial: ``operator`` (already reset) holds the stylus at ``hand_mm`` (3,), the hand's
+        displacement from the master reference (mm of master motion, port axes)."""
         from telesurg.teleop._operator import Teleoperator
 
         if not isinstance(operator, Teleoperator):
@@ -425,7 +399,6 @@ class SimulatedMaster:
         self._state_kernel(self._hx, self._hy, self._hz, self._vx, self._vy, self._vz, self._roll, self._roll_rate,
                            self._geo, self._pose, self._twist)
 
-    # ------------------------------------------------------------------ the video
     def observe(self, t_s: float, tip_x_mm: float, tip_y_mm: float, entry_x_mm: float, entry_y_mm: float,
                 contact_time_s: float, breakthrough_time_s: float) -> None:
         """What the operator sees this tick (see :class:`SeesTheSite`); ``t_s`` is the operator's clock."""
@@ -433,7 +406,6 @@ class SimulatedMaster:
         self._seen = (tip_x_mm, tip_y_mm, entry_x_mm, entry_y_mm, contact_time_s, breakthrough_time_s)
         self._observed = True
 
-    # ------------------------------------------------------------------ CRTK
     def measured_cp(self) -> NDArray[np.float64]:
         """Stylus pose in the PHANToM's base frame, (4, 4), mm."""
         return self._pose
@@ -445,8 +417,8 @@ class SimulatedMaster:
     def servo_cf(self, force_N: NDArray[np.float64]) -> None:
         """The hand feels ``force_N`` (3,; base frame) for one period: the operator steps, the hand moves.
 
-        Unchecked (the 1 kHz path).  Without an :meth:`observe` since the last
-        call the operator's clock advances by one period and the view is unchanged.
+        Unchecked (the 1 kHz path).  Without an :meth:`observe` since the last call the operator's clock
+        advances by one period and the view is unchanged.
         """
         op = self._op
         if op is None:
@@ -481,18 +453,16 @@ class ReplayMaster:
     Parameters
     ----------
     demo : Demonstration
-        Its tool-tip positions (patient = port frame, mm) are the trocar's
-        path; the hand follows them scaled back by the mapping's motion scale
-        (linearly interpolated at the servo period), the stylus at its home
-        orientation.
+        Its tool-tip positions (port frame, mm) are the trocar's path; the
+        hand follows them scaled back by the motion scale (interpolated at the
+        servo period), the stylus at its home orientation.
     mapping : MasterSlaveMapping, optional
     dt_s : float, default 1e-3
 
     Notes
     -----
-    Kinematic: the rendered wrench is recorded (:attr:`felt_force_N`), it does
-    not move the hand.  :attr:`done` after the last sample.  Each
-    :meth:`servo_cf` advances one period; :meth:`reset` starts over.
+    Kinematic: the rendered force is recorded (:attr:`felt_force_N`), it does
+    not move the hand.  Each :meth:`servo_cf` advances one period.
     """
 
     def __init__(self, demo: Demonstration, *, mapping: MasterSlaveMapping | None = None,

@@ -4,17 +4,9 @@ Foxglove's URDF layer draws each URDF link's visuals in the coordinate frame
 named after the link, and takes the pose of each child link in its parent
 link from the transform tree (``foxglove.FrameTransforms`` on ``/tf``);
 from the URDF alone it knows only the joints' zero-position origins.  So the
-slave publishes
-
-* once, its robot description (:func:`robot_description`): the shipped URDF
-  plus primitive visuals (the URDF has no geometry of its own, hence no mesh
-  to resolve) and, given the mapping, a ``port`` link at the skin entry
-  point -- as a ``std_msgs/String``-shaped JSON message ``{"data": <URDF>}``
-  on ``/robot_description``, where Foxglove looks for it, in the MCAP file
-  and latched on the live server (:func:`publish_robot_description`);
-* at the joint-state rate, one transform per link, parent link to child link
-  (the joint's origin times its motion), plus the port frame in the arm's
-  base (:class:`ArmFrames`, :func:`arm_frame_transforms`).
+slave publishes its robot description once (:func:`robot_description`,
+:func:`publish_robot_description`), and at the joint-state rate one transform
+per link plus the port frame (:class:`ArmFrames`).
 
 The base link is the root of the tree and the port its child: the tool-tip
 poses logged in frame ``port`` (:meth:`SessionLog.tip_pose`) land on the
@@ -74,9 +66,6 @@ _MATERIALS = {
 }
 
 
-# ---------------------------------------------------------------------------
-# transforms
-
 def _xyzquat(placement: Any) -> tuple[tuple[float, float, float], tuple[float, float, float, float]]:
     """A pinocchio ``SE3`` as (translation mm, unit quaternion (w, x, y, z))."""
     import pinocchio as pin
@@ -88,20 +77,16 @@ def _xyzquat(placement: Any) -> tuple[tuple[float, float, float], tuple[float, f
 class ArmFrames:
     """The arm's link transforms for Foxglove's 3D panel, with what a call needs precomputed.
 
-    One :class:`FrameTransform` per URDF link but the root: parent link to
-    child link, named after the links (what Foxglove's URDF layer places each
-    link's visuals with), then ``base -> port``: the insertion frame
-    (``mapping.port_in_slave_base``) in the arm's root link.  Links joined by
-    fixed joints (the wrist base, flange, sensor, trocar tip) get their
-    constant transform.
+    One :class:`FrameTransform` per URDF link but the root, parent link to
+    child link (the joint's origin times its motion; constant across fixed
+    joints), then ``base -> port``: ``mapping.port_in_slave_base``.
 
     Parameters
     ----------
     robot : RobotModel
-        The arm (e.g. :func:`telesurg.kinematics.load_slave`); only its
-        pinocchio model is used, with a ``Data`` buffer of this object's own.
-    mapping : MasterSlaveMapping, optional
-        Gives the port frame; default ``MasterSlaveMapping()`` (the stations' default).
+        Only its pinocchio model is used, with a ``Data`` buffer of this object's own.
+    mapping : MasterSlaveMapping, default MasterSlaveMapping()
+        Gives the port frame.
 
     Attributes
     ----------
@@ -199,11 +184,7 @@ class ArmFrames:
         return out
 
     def write(self, log: SessionLog, t_ns: int, q: ArrayLike) -> None:
-        """Log :meth:`transforms` of ``q`` on ``/tf`` (:meth:`SessionLog.frame_transforms`) at ``t_ns``.
-
-        Suits :class:`~telesurg.teleop._live.DeferredLog`: ``put(frames.write, log, t_ns, q)``
-        with ``q`` a copy that does not change later (e.g. a tuple or list).
-        """
+        """Log :meth:`transforms` of ``q`` on ``/tf`` at ``t_ns`` (for ``DeferredLog.put``: ``q`` must not change)."""
         log.frame_transforms(t_ns, self.transforms(q))
 
 
@@ -230,8 +211,7 @@ def arm_frame_transforms(robot: RobotModel, q: ArrayLike, mapping: MasterSlaveMa
     robot : RobotModel
     q : array_like, shape (n,)
         Joint angles, radians (finite).
-    mapping : MasterSlaveMapping, optional
-        Default ``MasterSlaveMapping()``.
+    mapping : MasterSlaveMapping, default MasterSlaveMapping()
 
     Returns
     -------
@@ -246,9 +226,6 @@ def arm_frame_transforms(robot: RobotModel, q: ArrayLike, mapping: MasterSlaveMa
     frames = ArmFrames(robot, mapping)
     return frames.transforms(robot.check_q(q))
 
-
-# ---------------------------------------------------------------------------
-# robot description
 
 def _vec(values: Any) -> str:
     return " ".join(repr(float(v)) for v in values)
@@ -435,17 +412,16 @@ def publish_robot_description(log: SessionLog, robot: RobotModel, mapping: Maste
                               t_ns: int | None = None, topic: str = ROBOT_DESCRIPTION_TOPIC) -> str:
     """Log :func:`robot_description` once on ``/robot_description``, latched for live Foxglove clients.
 
-    The message is ``{"data": <URDF>}`` with schema ``std_msgs/String``
-    (JSON): the shape Foxglove's URDF layer reads from a topic.  In the MCAP
-    file it is one message at the start of the session; on the live server
-    (``SessionLog(live=True)``) it is re-sent to each client that subscribes.
+    The message is ``{"data": <URDF>}`` with schema ``std_msgs/String`` (JSON),
+    the shape Foxglove's URDF layer reads from a topic; the live server re-sends
+    it to each client that subscribes.
 
     Parameters
     ----------
     log : SessionLog
     robot : RobotModel
     mapping : MasterSlaveMapping, optional
-        Adds the ``port`` link (see :func:`robot_description`).
+        Adds the ``port`` link.
     t_ns : int, optional
         Sample time; default the log's clock now.
     topic : str, default "/robot_description"

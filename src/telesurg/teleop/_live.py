@@ -4,42 +4,30 @@ A *session* is a :class:`~telesurg.teleop.LinkedStation` (what the
 :class:`~telesurg.teleop.Runtime` ticks at 1 kHz on one end of the link): a
 station of :mod:`telesurg.teleop._stations` on its devices, with the
 predictor, the supervisor (slave) or the link fade (master), the session log
-and the live status.  The same stations run in the simulated study
-(:class:`~telesurg.teleop.ClosedLoop`).
+and the live status.
 
-Slave (:class:`SlaveSession`): the simulated 8-DOF arm in a patient drawn
-from ``rng`` (:func:`telesurg.sim.sample_tissue`), the DLS IK, the safety
-supervisor, and ``PEDPositionPredictor`` (or a baseline) for missing
-commands.  Nothing is sent before the first authentic command; that command
-*engages* the arm: it is placed on the joints that put the tool there (the
-arm's engage pose), so the supervisor's IDLE → FRESH check (command within
-2 mm of the tip) passes and the arm never jumps.
+Slave (:class:`SlaveSession`): the simulated arm in a patient drawn from
+``rng``, the DLS IK, the supervisor and ``PEDPositionPredictor`` (or a
+baseline).  Nothing is sent before the first authentic command; that command
+*engages* the arm: it is placed on the joints that put the tool there, so the
+supervisor's IDLE → FRESH check passes and the arm never jumps.
 
-Master (:class:`MasterSession`): the operator's hand (a simulated novice or
-expert :class:`~telesurg.teleop.Teleoperator`, a demonstration CSV replayed,
-or a Phantom through :class:`~telesurg.teleop.PhantomMaster`), the renderer in
-NA / HA / PEDA (eqs. 13-15), ``PEDForcePredictor`` (or a baseline) for
-missing states, and the link fade: after ``fade_after_s`` (30 ms) without a
-state the force fades to zero in ``fade_s`` (15 ms) — zero within 45 ms of the
-slave's death — and fades back in when states return, so the hand never
-feels a step from the link; a gap of up to 30 ms (the stalls this machine
-makes) is bridged by the predictor alone.
+Master (:class:`MasterSession`): the operator's hand (a simulated
+:class:`~telesurg.teleop.Teleoperator`, a demonstration CSV replayed, or a
+:class:`~telesurg.teleop.PhantomMaster`), the renderer, ``PEDForcePredictor``
+(or a baseline) and the link fade of :class:`~telesurg.teleop.MasterStation`.
 
-Predictor settings are :data:`telesurg.experiments.REPLAY_PARAMS`' for
-bit-flip corruption (the tuned settings; the live link must expect a
-glitching sensor at any time), built by the experiments' own
-``build_predictor``, so Experiment 1 and the live runtime run the same
-predictors.
+The predictors are :data:`telesurg.experiments.REPLAY_PARAMS`' for bit-flip
+corruption, built by the experiments' own ``build_predictor``.
 
-Logging (when a :class:`~telesurg.teleop.SessionLog` is given) happens inside
-the tick, on the process's monotonic clock: every tick the slave logs the
-followed command (``predicted`` when it is not the received one), the sensed
-wrench, the tip pose and, when predicting, the prediction with its
-covariance; the master logs the sent command, each received wrench, the force
-it rendered from (``prediction`` stream ``force``: received or predicted, with
-its covariance) and the force on the hand.  Joint states and ``/tf`` go every
-``joints_every`` ticks (the 3D view), link and loop statistics every
-``stats_every`` ticks (cheap snapshots), safety transitions as they happen.
+Logging (given a :class:`~telesurg.teleop.SessionLog`) is queued in the tick
+(:class:`DeferredLog`), on the process's monotonic clock: every tick the slave
+logs the followed command (``predicted`` when it is not the received one), the
+sensed wrench, the tip pose and, when predicting, the prediction; the master
+the sent command, each received wrench, the force it rendered from (stream
+``force``, received or predicted) and the force on the hand.  Joint states
+and ``/tf`` go every ``joints_every`` ticks, link and loop statistics every
+``stats_every`` ticks, safety transitions as they happen.
 """
 
 from __future__ import annotations
@@ -119,13 +107,10 @@ class _Every:
 class DeferredLog:
     """Log calls queued in the 1 kHz tick and written in the loop's idle time.
 
-    Formatting and writing one MCAP message costs 10-25 µs (the ``mcap``
-    writer's ``add_message`` alone 8.5 µs), four or five a tick: done inside
-    the tick it would double the slave's tick cost.  The tick only queues the
-    call with its (immutable) arguments; :meth:`drain`, called by the runtime
-    with the time left before the next slot, writes them.  A killed process
-    loses what is queued (normally less than one tick's worth) on top of the
-    log's unflushed chunk.
+    Writing four or five messages inside the tick would double the slave's
+    tick cost (``docs/teleop.md``, Timing).  The tick queues the call with its
+    (immutable) arguments; :meth:`drain`, given the time left before the next
+    slot, writes them.  A killed process also loses what is queued.
 
     Parameters
     ----------
@@ -234,9 +219,7 @@ class _Session:
 def ladder_summary(transitions: list[Any]) -> dict[str, Any]:
     """The supervisor's transitions for a report: every rung but the FRESH ⇄ PREDICTING flicker, which is counted.
 
-    A lost packet or a scheduler stall of a few ms is a PREDICTING episode
-    (the predictor fills it); listing each one would drown the HOLD, RETRACT,
-    FAULT and re-arm transitions that matter.  The session log keeps them all.
+    Listing every lost packet or stall would drown the transitions that matter; the session log keeps them all.
 
     Returns
     -------
@@ -273,11 +256,9 @@ class SlaveSession(_Session):
     rng : numpy.random.Generator
         Draws the patient (:func:`telesurg.sim.sample_tissue`), then the sensor noise.
     predictor : {"ped", "ekf_gated", "hold"}, default "ped"
-    supervisor : SupervisorParams, optional
-        Limits and timings of the safety ladder (default ``SupervisorParams()``).
+    supervisor : SupervisorParams, default SupervisorParams()
     log : SessionLog, optional
     clock : Clock, default MonotonicClock()
-        The log's time base.
     joints_every, stats_every : int, default 20, 1000
         Ticks between joint-state and ``/tf`` messages (50 Hz: the arm's links in Foxglove's 3D
         panel, :mod:`telesurg.teleop._foxglove`) and between link / loop snapshots.
@@ -483,11 +464,7 @@ class MasterSession(_Session):
         return not self._linger and self.station.done
 
     def request_rearm(self, ticks: int = 200) -> None:
-        """Hold the REARM bit for ``ticks`` ticks (safe from a signal handler): the supervisor's re-arm request.
-
-        The supervisor re-arms on the bit's rising edge, once the link has been fresh long enough
-        and the command is on the tip (:class:`~telesurg.teleop.Supervisor`).
-        """
+        """Hold the REARM bit for ``ticks`` ticks (safe from a signal handler): the supervisor's re-arm request."""
         self._rearm_ticks = int(ticks)
 
     def tick(self, t_s: float, received: State | None, *, estop: bool = False) -> Command:

@@ -41,11 +41,9 @@ Perception (what reaches the operator, and when)
   and the breakthrough, recognised only after ``visual_breakthrough_s``
   (the wall's recoil is a subtle cue), always later than the haptic pop.
 
-States of the task: approach (A) at the approach speed until contact is
-perceived; pressing (B) at the hesitant pressing speed, slowed by felt
-resistance, pausing after each felt pop; arrest when the breakthrough is
-recognised (a pop after which the video shows the trocar through, or the
-video alone) and hold (C); optional small retraction.
+The task's states are :class:`telesurg.sim.InsertionTask`'s; the arrest comes
+when the breakthrough is recognised (a pop after which the video shows the
+trocar through, or the video alone).
 """
 
 from __future__ import annotations
@@ -72,10 +70,9 @@ class TeleoperatorParams:
     Parameters
     ----------
     technique : OperatorParams
-        Hand impedance, speeds, hesitation, tremor, drift, twisting, pauses,
-        hold and retraction (drawn with :func:`telesurg.sim.sample_operator`).
-        Its ``reaction_time_s`` is the **haptic** reaction time; speeds are
-        trocar speeds, mm/s; drift and tremor act on the hand (master mm).
+        The hand technique (:func:`telesurg.sim.sample_operator`); its
+        ``reaction_time_s`` is the **haptic** reaction time, its speeds are
+        trocar mm/s, its drift and tremor act on the hand (master mm).
     visual_delay_s : float
         Latency of the continuous visual feedback (seeing the tip touch the
         skin, tracking its lateral offset), s (>= 0).
@@ -140,9 +137,7 @@ class TeleoperatorParams:
 def sample_teleoperator(rng: np.random.Generator, *, population: str = "novice") -> TeleoperatorParams:
     """Draw one participant: a novice by default (the study's population, the same for every condition).
 
-    The hand technique is :func:`telesurg.sim.sample_novice` (its table gives
-    speeds, impedance, tremor, drift, hesitation, the haptic reaction time
-    U(0.20, 0.35) s, pauses, hold and retraction).  On top, all uniform:
+    The hand technique is :func:`telesurg.sim.sample_operator`'s; on top, all uniform:
 
     ===========================  ===================  =============================================
     parameter                    distribution         reasoning
@@ -178,10 +173,8 @@ def sample_teleoperator(rng: np.random.Generator, *, population: str = "novice")
     Parameters
     ----------
     rng : numpy.random.Generator
-        Source of randomness (owned by the caller).
     population : {"novice", "expert"}, default "novice"
-        Whose hand technique (:func:`telesurg.sim.sample_operator`); the
-        perception and decision parameters above are drawn alike for both.
+        Whose hand technique; the parameters above are drawn alike for both.
 
     Returns
     -------
@@ -232,16 +225,14 @@ class Teleoperator:
     Parameters
     ----------
     params : TeleoperatorParams
-        The participant (validated here).
+        Validated here.
     motion_scale : float
         Slave mm per master mm of the tele-operation mapping (> 0).
 
     Notes
     -----
-    Call :meth:`reset` with a generator to draw the trial's realisation
-    (tremor, drift, phases), then :meth:`step_unchecked` once per tick with
-    what the operator feels and what happened at the slave; it keeps its own
-    perception delay lines.
+    :meth:`reset` draws the trial's realisation (tremor, drift, phases), then
+    :meth:`step_unchecked` runs once per tick; it keeps its own perception delay lines.
     """
 
     def __init__(self, params: TeleoperatorParams, motion_scale: float) -> None:
@@ -252,7 +243,6 @@ class Teleoperator:
         self.motion_scale = positive("Teleoperator", "motion_scale", motion_scale)
         self._ready = False
 
-    # ------------------------------------------------------------------ set-up
     @property
     def hand_stiffness_N_per_mm(self) -> tuple[float, float]:
         """(lateral, axial) stiffness of the hand impedance, N/mm."""
@@ -294,13 +284,12 @@ class Teleoperator:
         Parameters
         ----------
         rng : numpy.random.Generator
-            Source of the tremor, drift and phases (owned by the caller).
         dt_s : float
             Step length, s.
         n_steps : int
             Most steps the trial may take (the tremor and drift are drawn for all).
         hand_start_mm : tuple of float
-            Starting hand position (master mm, port axes).
+            Master mm, port axes.
         """
         check_rng("Teleoperator.reset", rng)
         dt_s = positive("Teleoperator.reset", "dt_s", dt_s)
@@ -345,7 +334,6 @@ class Teleoperator:
         tc = self._task.t_contact if self._ready else math.inf
         return None if tc == math.inf else tc
 
-    # ------------------------------------------------------------------ stepping
     def step(
         self,
         t_s: float,
@@ -444,11 +432,7 @@ class Teleoperator:
 
     def _perceive(self, k: int, fx: float, fy: float, fz: float, tip_x: float, tip_y: float, entry_x: float,
                   entry_y: float) -> tuple[float, float, float, float, float]:
-        """What reaches the operator at tick ``k``: the felt lateral force and resistance (delayed by the
-        haptic reaction time) and the lateral offset seen on the video (delayed by the visual latency).
-
-        Returns ``(gx, gy, resist, sx, sy)``: N, N, N, slave mm, slave mm.
-        """
+        """What reaches the operator at tick ``k``, delayed: ``(gx, gy, resist, sx, sy)``, N and slave mm."""
         ih = k % self._ring_h
         self._hx[ih] = fx
         self._hy[ih] = fy

@@ -1,23 +1,16 @@
 """A Phantom (Touch, Premium 1.5) as the master device, through ``pyOpenHaptics``.
 
-``pyOpenHaptics`` wraps 3D Systems' OpenHaptics HD API; it loads the vendor's
+``pyOpenHaptics`` wraps 3D Systems' OpenHaptics HD API and loads the vendor's
 ``libHD`` when imported, so it is an optional extra (``pip install
-"telesurg[phantom]"``) and this module imports it only when a
-:class:`PhantomMaster` is made.  The HD servo loop runs in the vendor's own
-1 kHz thread: its callback (the only place where HD state may be read and
-forces set, inside one HD frame) copies the device's transform, joints,
-gimbals and buttons into a snapshot and applies the last force the station
-asked for.  The station's thread reads the snapshot and sets the force with
-CRTK names (``measured_cp``, ``measured_js``, ``servo_cf``), as dVRK's arms do.
-
-Units and frames: OpenHaptics reports the stylus transform in millimetres in
-the device's base frame (``HD_CURRENT_TRANSFORM``, a column-major 4 × 4) and
-takes forces in newtons; ``device_to_master`` (a 4 × 4, millimetres) maps the
-device's base frame to telesurg's master frame, identity by default.  Forces
-are clamped to ``max_force_N`` (the Premium 1.5's peak force, 8.5 N, by
-default) before they reach the motors, and set to zero when the adapter is
-closed or when the station has not refreshed them for ``stale_force_s``
-(a stalled station must not leave a force on the operator's hand).
+"telesurg[phantom]"``), imported only when a :class:`PhantomMaster` is made.
+The HD servo loop runs in the vendor's own 1 kHz thread: its callback (the
+only place where HD state may be read and forces set) copies the device's
+transform, joints, gimbals and buttons into a snapshot and applies the last
+force the station asked for, clamped, or zero once it is stale (a stalled
+station must not leave a force on the hand) or the adapter is closed.  The
+station's thread reads the snapshot and sets the force with CRTK names.
+OpenHaptics reports the stylus transform in mm in the device's base frame
+(``HD_CURRENT_TRANSFORM``, column-major 4 × 4) and takes forces in newtons.
 """
 
 from __future__ import annotations
@@ -72,9 +65,8 @@ class PhantomMaster:
     Parameters
     ----------
     device_name : str, default "Default Device"
-        OpenHaptics device name.
     device_to_master : array_like, shape (4, 4), optional
-        Homogeneous map from the device's base frame to the master frame, mm.
+        Homogeneous map from the device's base frame to the master frame, mm (default identity).
     max_force_N : float, default 8.5
         Force magnitude clamp, N.
     stale_force_s : float, default 0.05

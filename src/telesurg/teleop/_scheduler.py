@@ -2,15 +2,11 @@
 
 Deadlines lie on the absolute grid ``t0 + k * period`` so that drift cannot
 accumulate.  Each tick sleeps until ``spin`` before its deadline (``time.sleep``
-overshoots by 50-100 µs on these machines) and spins the rest.  A tick that
-wakes a whole period or more late skips the slots it missed — counted, never
-run as a catch-up burst — and rejoins the grid.  Measured here (shared
-2-core VM, see ``shared/research/python-1khz-loop.md``): a loop alone has p99
-lateness 50-136 µs and 0.015-0.26 % of ticks more than 1 ms late; the tail
-is VM stalls, which the predictors bridge.
-
-The clock and the sleep are injected, so the skip policy and the statistics
-are tested on a simulated clock.
+overshoots) and spins the rest.  A tick that wakes a whole period or more late
+skips the slots it missed — counted, never run as a catch-up burst — and
+rejoins the grid (measurements: ``docs/teleop.md``, Timing).  The clock and
+the sleep are injected, so the skip policy and the statistics are tested on a
+simulated clock.
 """
 
 from __future__ import annotations

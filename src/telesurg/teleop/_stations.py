@@ -35,10 +35,9 @@ What each end derives from the message
   first state with the ``Status.IN_CAVITY`` bit.  Events are dated
   ``feedback_latency_s`` before the tick that receives them (when the slave
   sensed them).
-* Breakthrough cannot be derived from the wrench: the fascia's pop (about
-  47 N falling to 9 N in one tick) and the peritoneum's (63 N to 6 N) look
-  alike at the master -- which is why the operator model waits for the video
-  -- so the slave reports what its endoscope (the simulated tissue) shows.
+* Breakthrough cannot be derived from the wrench (the fascia's pop and the
+  peritoneum's look alike at the master, which is why the operator model
+  waits for the video), so the slave reports what its endoscope shows.
 
 Predictors (optional) follow :class:`telesurg.predict.Predictor`: every tick
 the station steps them with the received value (or ``None``) and renders
@@ -82,8 +81,7 @@ _FRESH, _PREDICTING, _FAULT = int(SafetyState.FRESH), int(SafetyState.PREDICTING
 
 def _predict3(pred: Any, t_s: float, fresh: bool, buf: NDArray[np.float64], a: float, b: float, c: float,
               aux: NDArray[np.float64]) -> list[float]:
-    """Step a station's predictor with the received 3-vector ``(a, b, c)`` (through ``buf``), or with
-    None when nothing fresh arrived; what it returns (the received value when it accepts it)."""
+    """Step a predictor with the received ``(a, b, c)`` (through ``buf``), or None when nothing fresh arrived."""
     if fresh:
         buf[0] = a
         buf[1] = b
@@ -105,16 +103,13 @@ class MasterStation:
     Parameters
     ----------
     device : MasterDevice
-        The haptic device (:class:`~telesurg.teleop.SimulatedMaster`, a
-        replay, a :class:`~telesurg.teleop.PhantomMaster`).  Its velocity is
-        ``measured_cv`` if it has one, else the difference of its poses over
-        ``dt_s``.  If it also has ``observe``
-        (:class:`~telesurg.teleop.SeesTheSite`), it is shown the site each tick.
+        Its velocity is ``measured_cv`` if it has one, else the difference of
+        its poses over ``dt_s``; one with ``observe``
+        (:class:`~telesurg.teleop.SeesTheSite`) is shown the site each tick.
     renderer : HapticRenderer
-        NA / HA / PEDA rendering with the passivity guard; reset by :meth:`reset`.
-    mapping : MasterSlaveMapping, optional
-        Section 2.5's mapping (default ``MasterSlaveMapping()``); the slave
-        must use the same.
+        Reset by :meth:`reset`.
+    mapping : MasterSlaveMapping, default MasterSlaveMapping()
+        Section 2.5's mapping; the slave must use the same.
     force_predictor : Predictor, optional
         Fills the slave's force ``[fx, fy, fz]`` when a ``STATE`` is missing
         or rejected (e.g. :class:`telesurg.predict.PEDForcePredictor`).
@@ -129,10 +124,8 @@ class MasterStation:
     fade_after_s : float, optional
         Link-loss fade (the live runtime): once no ``STATE`` has arrived for
         longer than this, the force on the hand fades linearly to zero over
-        ``fade_s``; when states return it fades back in at the same rate, so
-        the hand never feels a step from the link (the safe state of the
-        master, section 2.6's passivity in spirit).  None (the simulated
-        study, where a state arrives every tick): no fade.
+        ``fade_s``, and back in at the same rate when states return, so the
+        hand never feels a step from the link.  None (the simulated study): no fade.
     fade_s : float, default 0.015
         Duration of a full fade (out or in).
 
@@ -246,9 +239,7 @@ class MasterStation:
 
     @property
     def rendered(self) -> OutputViews:
-        """The renderer's output of the last tick (:class:`~telesurg.haptics.OutputViews`: force and
-        torque on the hand in port axes, the assistance parts, the flags); views of a buffer the next
-        tick overwrites."""
+        """The renderer's output of the last tick (views of a buffer the next tick overwrites)."""
         return self._rendered
 
     @property
@@ -347,16 +338,14 @@ class SlaveStation:
     Parameters
     ----------
     device : SlaveDevice
-        The arm and its sensor (:class:`~telesurg.teleop.SimulatedSlave`, the
-        real arm).  If it has ``in_cavity`` (a simulated tissue), the state
-        carries ``Status.IN_CAVITY`` once the tip is through.
+        The arm and its sensor; one with ``in_cavity`` (a simulated tissue)
+        sets ``Status.IN_CAVITY`` once the tip is through.
     ik : DampedLeastSquaresIK
-        The slave's IK (eqs. 9-12), warm-started from the last solution each
-        tick; its ``rest_q`` is the null-space target of the joints the wrist
-        mapping leaves free (build it with
-        :func:`telesurg.kinematics.mapping_secondary_weights`).
-    mapping : MasterSlaveMapping, optional
-        The master's mapping (default ``MasterSlaveMapping()``).
+        The slave's IK (eqs. 9-12), warm-started each tick; its ``rest_q`` is
+        the null-space target of the joints the wrist mapping leaves free
+        (weights: :func:`telesurg.kinematics.mapping_secondary_weights`).
+    mapping : MasterSlaveMapping, default MasterSlaveMapping()
+        The master's mapping.
     position_predictor : Predictor, optional
         Fills the commanded tip position ``[x, y, z]`` when a ``COMMAND`` is
         missing or rejected (e.g. :class:`telesurg.predict.PEDPositionPredictor`).
@@ -366,13 +355,11 @@ class SlaveStation:
     start_ik : DampedLeastSquaresIK, optional
         Solver of :meth:`start_q` (more iterations); default ``ik``.
     supervisor : Supervisor, optional
-        The live runtime's safety ladder (:class:`~telesurg.teleop.Supervisor`):
-        each tick it is given the accepted command (or nothing, when the
-        command is missing or the predictor rejected it) with the arm's
-        measured tip and force, and the arm servos to the target it allows —
-        the command, the guarded prediction, the hold pose, the retract path;
-        the state's ``safety_state`` is its state.  Without one (the simulated
-        study) an ESTOP latches a hold and the state is FRESH, PREDICTING or FAULT.
+        The live runtime's safety ladder: each tick it is given the accepted
+        command (or nothing) with the measured tip and force, the arm servos
+        to the target it allows and ``safety_state`` is its state.  Without
+        one (the study) an ESTOP latches a hold and the state is FRESH,
+        PREDICTING or FAULT.
 
     Attributes
     ----------
@@ -449,9 +436,7 @@ class SlaveStation:
         self.followed_mm = (0.0, 0.0, 0.0)
 
     def _targets(self, x: float, y: float, z: float, qw: float, qx: float, qy: float, qz: float, roll: float) -> bool:
-        """The IK's targets of a command into the target buffer: the tool pose, and the wrist of the
-        secondary target (the paper's joint mapping: the master's pitch and yaw of the stylus pose the
-        command maps back to, the command's roll).  False if that master pose is out of the PHANToM's reach."""
+        """The IK's targets of a command into the buffer (module notes); False if out of the PHANToM's reach."""
         self._target(x, y, z, qw, qx, qy, qz, self._geo, self._tbuf)
         l1, l2 = self._links
         qm = self._q_master
