@@ -1,8 +1,15 @@
 """Figures (matplotlib) and the HTML report.  A leaf: nothing below imports it."""
 
-from telesurg.report._figures import figure_bic, figure_gmm, figure_gmr, figure_profiles, save_figure
+from telesurg.report._figures import (
+    figure_bic,
+    figure_gmm,
+    figure_gmr,
+    figure_profiles,
+    model_figures,
+    model_section,
+    save_figure,
+)
 from telesurg.report._html import Section, Table, write_html
-from telesurg.report._model_report import model_figures, model_section
 from telesurg.report._study_report import (
     assistance_figures,
     assistance_section,

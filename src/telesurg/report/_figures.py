@@ -1,7 +1,7 @@
-"""Figures of the expert model: Fig. 2-, 3- and 4-style plots and the BIC curve.
+"""The expert model in the report: Fig. 2-, 3- and 4-style plots, the BIC curve, and the model's section.
 
-Uses matplotlib's object API (``Figure`` + Agg canvas): no pyplot state,
-no GUI backend, safe in worker processes.
+Every figure uses matplotlib's object API (``Figure`` + Agg canvas): no pyplot state, no GUI backend, safe
+in worker processes.
 """
 
 from __future__ import annotations
@@ -15,8 +15,10 @@ from matplotlib.patches import Ellipse
 
 from telesurg.align import Alignment
 from telesurg.model import DEPTH_DIM, ExpertModel
+from telesurg.report._html import Section, Table
 
-__all__ = ["figure_bic", "figure_gmm", "figure_gmr", "figure_profiles", "save_figure"]
+__all__ = ["figure_bic", "figure_gmm", "figure_gmr", "figure_profiles", "model_figures", "model_section",
+           "save_figure"]
 
 _LABELS = {
     "fx_N": "$f_x$ (N)", "fy_N": "$f_y$ (N)", "fz_N": "$f_z$ (N)",
@@ -27,19 +29,7 @@ _LABELS = {
 
 
 def save_figure(fig: Figure, path: str | Path, dpi: int = 110) -> Path:
-    """Render ``fig`` to a PNG at ``path``.
-
-    Parameters
-    ----------
-    fig : matplotlib.figure.Figure
-    path : str or Path
-    dpi : int, default 110
-
-    Returns
-    -------
-    Path
-        ``path``.
-    """
+    """Render ``fig`` to a PNG at ``path``; ``path``."""
     FigureCanvasAgg(fig)
     p = Path(path)
     fig.savefig(p, dpi=dpi, bbox_inches="tight")
@@ -47,17 +37,7 @@ def save_figure(fig: Figure, path: str | Path, dpi: int = 110) -> Path:
 
 
 def figure_bic(model: ExpertModel) -> Figure:
-    """BIC against K for every signal group, with the chosen K marked.
-
-    Parameters
-    ----------
-    model : ExpertModel
-        A fitted model.
-
-    Returns
-    -------
-    matplotlib.figure.Figure
-    """
+    """BIC against K for every signal group of a fitted model, with the chosen K marked."""
     fig = Figure(figsize=(6.4, 3.6))
     ax = fig.add_subplot()
     for name, s in model.signals_.items():
@@ -87,15 +67,10 @@ def figure_gmm(model: ExpertModel, signal: str, alignment: Alignment | None = No
 
     Parameters
     ----------
-    model : ExpertModel
     signal : str
         A signal group of the model (``"force"``, ``"torque"``, ...).
     alignment : Alignment, optional
         The aligned training data to scatter underneath (none drawn without it).
-
-    Returns
-    -------
-    matplotlib.figure.Figure
     """
     s = model.signals_[signal]
     mix = s.mixture
@@ -127,19 +102,7 @@ def figure_gmm(model: ExpertModel, signal: str, alignment: Alignment | None = No
 def figure_gmr(model: ExpertModel, signal: str, alignment: Alignment | None = None, n_sigma: float = 2.0) -> Figure:
     """Fig. 3(b)/Fig. 4-style: GMR mean ± n·σ against depth, one panel per output axis.
 
-    Parameters
-    ----------
-    model : ExpertModel
-    signal : str
-        A signal group of the model.
-    alignment : Alignment, optional
-        The aligned training data to scatter underneath.
-    n_sigma : float, default 2
-        Half-width of the band, in standard deviations.
-
-    Returns
-    -------
-    matplotlib.figure.Figure
+    ``signal`` and ``alignment`` are as for :func:`figure_gmm`; ``n_sigma`` is the band's half-width.
     """
     s = model.signals_[signal]
     lo, hi = model.depth_range_mm_
@@ -166,16 +129,7 @@ def figure_gmr(model: ExpertModel, signal: str, alignment: Alignment | None = No
 
 
 def figure_profiles(alignment: Alignment) -> Figure:
-    """Fig. 2(b)/(c)-style: axial force of each demonstration against time and against depth.
-
-    Parameters
-    ----------
-    alignment : Alignment
-
-    Returns
-    -------
-    matplotlib.figure.Figure
-    """
+    """Fig. 2(b)/(c)-style: axial force of each demonstration against time and against depth."""
     fig = Figure(figsize=(10, 3.6))
     ax_t = fig.add_subplot(1, 2, 1)
     ax_d = fig.add_subplot(1, 2, 2)
@@ -194,3 +148,63 @@ def figure_profiles(alignment: Alignment) -> Figure:
     ax_d.legend(fontsize=8)
     fig.suptitle("Expert force profiles (red lines: detected breakthroughs)")
     return fig
+
+
+def model_figures(model: ExpertModel, out_dir: str | Path, alignment: Alignment | None = None) -> dict[str, Path]:
+    """Write the model's figures as PNGs into ``out_dir``: figure name -> path.
+
+    ``alignment`` is the training data to draw (default: the model's own, when it kept it).
+    """
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    al = alignment if alignment is not None else model.alignment_
+    paths = {"bic": save_figure(figure_bic(model), out / "bic.png")}
+    if al is not None:
+        paths["profiles"] = save_figure(figure_profiles(al), out / "fig2_profiles.png")
+    for signal in ("force", "torque"):
+        paths[f"gmm_{signal}"] = save_figure(figure_gmm(model, signal, al), out / f"fig3_gmm_{signal}.png")
+        paths[f"gmr_{signal}"] = save_figure(figure_gmr(model, signal, al), out / f"fig3_gmr_{signal}.png")
+    paths["gmr_deviation"] = save_figure(figure_gmr(model, "deviation", al), out / "fig4_gmr_deviation.png")
+    paths["gmr_velocity"] = save_figure(figure_gmr(model, "velocity", al), out / "gmr_velocity.png")
+    return paths
+
+
+def model_section(model: ExpertModel, figures: dict[str, Path], base: str | Path) -> Section:
+    """The expert-model section; ``figures`` from :func:`model_figures`, their links relative to ``base``."""
+    base = Path(base)
+    rows = []
+    for name, s in model.signals_.items():
+        rows.append([name, ", ".join(s.outputs), s.k, s.n_samples, f"{min(s.bic):.1f}"])
+    punct = model.puncture_depths_mm_
+    paras = [
+        f"Fitted on {model.n_demos_} demonstrations; depth range "
+        f"{model.depth_range_mm_[0]:.1f}–{model.depth_range_mm_[1]:.1f} mm. "
+        f"EM ran on each insertion's advancing front resampled every {model.grid_step_mm} mm of depth; "
+        f"K was chosen by BIC over 1..{model.kmax}, counting one independent observation per "
+        + ("autocorrelation time of the residuals" if model.bic_spacing_mm is None
+           else f"{model.bic_spacing_mm} mm of depth per insertion")
+        + " (the paper found K = 5 sufficient).",
+    ]
+    if punct.size:
+        paras.append(
+            f"{punct.size} breakthroughs detected in the training data, at depths "
+            f"{np.min(punct):.1f}–{np.max(punct):.1f} mm (median {np.median(punct):.1f} mm)."
+        )
+    captions = {
+        "bic": "BIC against K for each signal group (star: chosen K).",
+        "profiles": "Fig. 2 equivalent: axial force against time and depth.",
+        "gmm_force": "Fig. 3(a) equivalent: GMM of force (2σ ellipses) over the data.",
+        "gmr_force": "Fig. 3(b, c) equivalent: GMR force mean ± 2σ against depth.",
+        "gmm_torque": "GMM of torque (2σ ellipses).",
+        "gmr_torque": "Fig. 3 equivalent: GMR torque mean ± 2σ.",
+        "gmr_deviation": "Fig. 4 equivalent: GMR of lateral deviation from the mean trajectory.",
+        "gmr_velocity": "GMR of the expert's insertion velocity given depth.",
+    }
+    figs = [(str(p.relative_to(base)) if p.is_relative_to(base) else str(p), captions.get(k, k))
+            for k, p in figures.items()]
+    return Section(
+        "Expert model",
+        paragraphs=paras,
+        tables=[Table(["signal", "outputs", "K (BIC)", "EM samples", "min BIC"], rows)],
+        figures=figs,
+    )

@@ -53,22 +53,9 @@ def _table(t: Table) -> str:
 
 
 def write_html(path: str | Path, title: str, sections: Sequence[Section], intro: str = "") -> Path:
-    """Write the report, atomically.
+    """Write the report to ``path``, atomically; ``path``.
 
-    Parameters
-    ----------
-    path : str or Path
-        The HTML file.
-    title : str
-    sections : sequence of Section
-        Their figure paths are relative to the report's folder.
-    intro : str, optional
-        A paragraph under the title.
-
-    Returns
-    -------
-    Path
-        ``path``.
+    The sections' figure paths are relative to the report's folder; ``intro`` is a paragraph under the title.
     """
     parts = [f"<!DOCTYPE html><html><head><meta charset='utf-8'><title>{html.escape(title)}</title>",
              f"<style>{_CSS}</style></head><body><h1>{html.escape(title)}</h1>"]

@@ -1,7 +1,4 @@
-"""Experiment 2, the simulated novice study, in the report: Fig. 8-style box plots, Tables 1-2, example trials.
-
-Uses matplotlib's object API (``Figure`` + Agg canvas), like :mod:`telesurg.report._figures`.
-"""
+"""Experiment 2, the simulated novice study, in the report: Fig. 8-style box plots, Tables 1-2, example trials."""
 
 from __future__ import annotations
 
@@ -39,16 +36,7 @@ def _loop_settings(result: AssistanceResult) -> tuple[AssistanceParams, ForceSca
 
 
 def figure_fig8(result: AssistanceResult) -> Figure:
-    """Fig. 8 equivalent: box plots of PD, DV and PF per group (trials), participant means and the paper's means.
-
-    Parameters
-    ----------
-    result : AssistanceResult
-
-    Returns
-    -------
-    matplotlib.figure.Figure
-    """
+    """Fig. 8 equivalent: box plots of PD, DV and PF per group (trials), participant means and the paper's means."""
     fig = Figure(figsize=(11.0, 3.8))
     axes = fig.subplots(1, 3)
     for ax, metric in zip(axes, ("PD", "DV", "PF"), strict=True):
@@ -77,17 +65,7 @@ def figure_fig8(result: AssistanceResult) -> Figure:
 
 
 def figure_trials(result: AssistanceResult) -> Figure:
-    """One trial per group: depth, slave axial force, felt force at the master and lateral offset against time.
-
-    Parameters
-    ----------
-    result : AssistanceResult
-        Its first trial of each group is drawn.
-
-    Returns
-    -------
-    matplotlib.figure.Figure
-    """
+    """The first trial of each group: depth, slave axial force, felt force at the master and lateral offset."""
     fig = Figure(figsize=(10.0, 8.0))
     axes = fig.subplots(4, 1, sharex=True)
     for g in GROUPS:
@@ -117,18 +95,7 @@ def figure_trials(result: AssistanceResult) -> Figure:
 
 
 def assistance_figures(result: AssistanceResult, out_dir: str | Path) -> dict[str, Path]:
-    """Write the experiment's figures as PNGs into ``out_dir``.
-
-    Parameters
-    ----------
-    result : AssistanceResult
-    out_dir : str or Path
-
-    Returns
-    -------
-    dict
-        ``{"fig8": path, "trials": path}``.
-    """
+    """Write the experiment's figures as PNGs into ``out_dir``: ``{"fig8": path, "trials": path}``."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     return {
@@ -187,20 +154,7 @@ def _explanations(result: AssistanceResult) -> list[str]:
 
 
 def assistance_section(result: AssistanceResult, out_dir: str | Path, base: str | Path | None = None) -> Section:
-    """The Experiment 2 section of the report (figures written into ``out_dir``).
-
-    Parameters
-    ----------
-    result : AssistanceResult
-    out_dir : str or Path
-        Folder for the figures.
-    base : str or Path, optional
-        Folder the report's figure links are relative to (default ``out_dir``).
-
-    Returns
-    -------
-    Section
-    """
+    """The Experiment 2 section; figures written into ``out_dir``, linked relative to ``base`` (default ``out_dir``)."""
     out = Path(out_dir)
     figs = assistance_figures(result, out)
     base_dir = Path(base) if base is not None else out

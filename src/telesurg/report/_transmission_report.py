@@ -1,8 +1,4 @@
-"""Figures and report sections of the transmission (Fig. 7) and delay experiments.
-
-Everything is drawn from a saved or fresh :class:`~telesurg.experiments.TransmissionResult`
-/ :class:`~telesurg.experiments.DelayResult`; nothing is recomputed.
-"""
+"""Figures and report sections of the transmission (Fig. 7) and delay experiments, drawn from a result as is."""
 
 from __future__ import annotations
 
@@ -53,9 +49,6 @@ def _rel(base: Path, p: Path) -> str:
     return str(p.relative_to(base)) if p.is_relative_to(base) else str(p)
 
 
-# ------------------------------------------------------------------ figures
-
-
 def _bars(ax: Any, groups: Sequence[str], series: Sequence[str], means: np.ndarray, lo: np.ndarray,
           hi: np.ndarray, log: bool) -> None:
     """Grouped bars: ``means[g, s]`` with CI whiskers (clipped to the axis in log scale)."""
@@ -85,24 +78,8 @@ def figure_fig7(result: TransmissionResult, kind: str, mode: str, operator: str 
                 loss_model: str = "bernoulli", predictors: Sequence[str] = ("ekf", "ped", REFERENCE)) -> Figure:
     """Fig. 7 equivalent: RMS error against transmission error, bars by loss, one panel per predictor.
 
-    Parameters
-    ----------
-    result : TransmissionResult
-    kind : {"position", "force"}
-    mode : {"bitflip", "noise"}
-    operator : {"expert", "novice"}, default "expert"
-    loss_model : str, default "bernoulli"
-    predictors : sequence of str, default ("ekf", "ped", REFERENCE)
-        The panels (those the result has).
-
-    Returns
-    -------
-    matplotlib.figure.Figure
-
-    Notes
-    -----
-    The panels share the y axis; it is logarithmic when the values span more
-    than two decades (the paper-style EKF renders corrupted values).
+    ``predictors`` are the panels (those the result has).  The panels share the y axis, logarithmic when the
+    values span more than two decades (the paper-style EKF renders corrupted values).
     """
     preds = [p for p in predictors if p in result.predictors]
     cells = result.find(operator, mode=mode, loss_model=loss_model)
@@ -134,19 +111,7 @@ def figure_fig7(result: TransmissionResult, kind: str, mode: str, operator: str 
 
 def figure_loss_models(result: TransmissionResult, kind: str, operator: str = "expert",
                        predictors: Sequence[str] = (REFERENCE, "ped")) -> Figure:
-    """RMS at the average error (and without corruption) and average loss, by loss model: gated EKF vs PED.
-
-    Parameters
-    ----------
-    result : TransmissionResult
-    kind : {"position", "force"}
-    operator : {"expert", "novice"}, default "expert"
-    predictors : sequence of str, default (REFERENCE, "ped")
-
-    Returns
-    -------
-    matplotlib.figure.Figure
-    """
+    """RMS at the average error (and without corruption) and average loss, by loss model: gated EKF vs PED."""
     cfg = result.config
     preds = [p for p in predictors if p in result.predictors]
     modes = list(cfg.modes) + (["none"] if cfg.include_clean else [])
@@ -176,18 +141,7 @@ def figure_loss_models(result: TransmissionResult, kind: str, operator: str = "e
 
 
 def transmission_figures(result: TransmissionResult, out_dir: str | Path) -> dict[str, Path]:
-    """Write every figure of the transmission experiment as PNGs into ``out_dir``.
-
-    Parameters
-    ----------
-    result : TransmissionResult
-    out_dir : str or Path
-
-    Returns
-    -------
-    dict
-        Figure name -> path.
-    """
+    """Write every figure of the transmission experiment as PNGs into ``out_dir``: figure name -> path."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     paths: dict[str, Path] = {}
@@ -204,18 +158,7 @@ def transmission_figures(result: TransmissionResult, out_dir: str | Path) -> dic
 
 
 def delay_figures(result: DelayResult, out_dir: str | Path) -> dict[str, Path]:
-    """Write the delay sweep's figure (RMS against one-way delay, one panel per stream) into ``out_dir``.
-
-    Parameters
-    ----------
-    result : DelayResult
-    out_dir : str or Path
-
-    Returns
-    -------
-    dict
-        ``{"delay": path}``.
-    """
+    """Write the delay figure (RMS against one-way delay, a panel per stream) into ``out_dir``: ``{"delay": path}``."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     raw = result.raw["expert"]
@@ -236,9 +179,6 @@ def delay_figures(result: DelayResult, out_dir: str | Path) -> dict[str, Path]:
     fig.suptitle(f"delay with {100 * result.config.jitter:g}% jitter at {100 * result.config.loss:g}% loss "
                  f"({result.n_seeds} seeds)", fontsize=9)
     return {"delay": save_figure(fig, out / "delay_sweep.png")}
-
-
-# ------------------------------------------------------------------ sections
 
 
 def _headline_rows(cells: list[dict[str, Any]], kinds: Sequence[str], err: float, loss: float,
@@ -417,22 +357,11 @@ def _fig7_tables(cells: list[dict[str, Any]], cfg: Any, kinds: Sequence[str], pr
 
 
 def transmission_section(result: TransmissionResult, out_dir: str | Path) -> Section:
-    """The report section of Experiment 1 (writes its figures into ``out_dir``).
+    """The report section of Experiment 1; its figures are written into ``out_dir``, linked relative to it.
 
-    Parameters
-    ----------
-    result : TransmissionResult
-    out_dir : str or Path
-        Folder for the figures; figure paths in the section are relative to
-        it, so put the report there.
-
-    Returns
-    -------
-    Section
-        Paragraphs (the run, the leakage check, the average case, the
-        verdicts against the gated EKF), tables (average case, the issue's
-        claims, headline RMS, breakthroughs, the novice trajectories, tuned
-        settings, the Fig. 7 grids) and the figures.
+    Paragraphs: the run, the leakage check, the average case, the verdicts against the gated EKF; tables: the
+    average case, the issue's claims, headline RMS, breakthroughs, the novice trajectories, tuned settings and
+    the Fig. 7 grids.
     """
     out = Path(out_dir)
     figs = transmission_figures(result, out)
@@ -485,18 +414,7 @@ def transmission_section(result: TransmissionResult, out_dir: str | Path) -> Sec
 
 
 def delay_section(result: DelayResult, out_dir: str | Path) -> Section:
-    """The report section of the delay sweep (writes its figure into ``out_dir``).
-
-    Parameters
-    ----------
-    result : DelayResult
-    out_dir : str or Path
-        Folder for the figure; the section's figure path is relative to it.
-
-    Returns
-    -------
-    Section
-    """
+    """The report section of the delay sweep; its figure is written into ``out_dir``, linked relative to it."""
     out = Path(out_dir)
     figs = delay_figures(result, out)
     d = result.to_dict(raw=False)
