@@ -1,25 +1,11 @@
 """The paper's experiments, as ``run(config, rng) -> Result`` (no plotting here).
 
-* Experiment 1 (section 3.1, Fig. 7), transmission errors and packet loss:
-  :class:`TransmissionConfig`, :func:`run_transmission` → :class:`TransmissionResult`.
-* Beyond the paper, one-way delay with jitter: :class:`DelayConfig`,
-  :func:`run_delay` → :class:`DelayResult`.
-* A user's recording through one impaired channel: :func:`replay` (its
-  channel: :func:`replay_cell`).
-* Experiment 2 (section 3.2, Tables 1-2, Fig. 8), the simulated novice study
-  of haptic assistance: :class:`AssistanceConfig`, :func:`run_assistance` →
-  :class:`AssistanceResult`; its exact test: :func:`kruskal_wallis_exact`.
-
-``transmission``, ``delay`` and ``assistance`` are also reachable as namespaces
-(``telesurg.experiments.transmission.run(config, seed)``).
-
-Experiment 1 and the delay sweep follow the protocol of
-:mod:`telesurg.experiments._protocol` (fresh data and a leave-one-out model
-per seed, baselines tuned on training data only, a documented randomness
-scheme).  Every experiment runs on any executor with identical results:
-:class:`SerialExecutor`, :class:`ProcessExecutor` (local processes) or
-:class:`DaskExecutor` (a Dask cluster).  Summary statistics:
-:func:`mean_ci`, :func:`paired_difference`, :func:`kruskal_wallis_exact`.
+Experiment 1 (section 3.1, Fig. 7), transmission errors and packet loss: :func:`run_transmission`; beyond
+the paper, one-way delay with jitter: :func:`run_delay`; a user's recording through one channel:
+:func:`replay`; Experiment 2 (section 3.2, Tables 1-2, Fig. 8), the simulated novice study:
+:func:`run_assistance`.  ``transmission``, ``delay`` and ``assistance`` are also namespaces
+(``telesurg.experiments.transmission.run(config, seed)``).  Every experiment gives identical results on
+any executor.  The modules, protocols and statistics: ``docs/experiments.md``.
 """
 
 from telesurg.experiments import _delay as delay  # noqa: F401 - namespace (a module: not in __all__)
