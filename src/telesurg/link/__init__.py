@@ -4,7 +4,7 @@ The wire between master and slave (the paper's section 2.8 and Fig. 6; the
 bidirectional transport of its reference 44, Wirz et al. 2009):
 
 * a versioned binary packet format with float32 fields
-  (:mod:`~telesurg.link._wire`: the layout is tabled there and in DESIGN.md);
+  (:mod:`~telesurg.link._wire`; the protocol's reference is ``docs/link.md``);
 * security from ``cryptography``: a one-round-trip handshake proving both ends
   hold the pre-shared key and deriving fresh per-session, per-direction keys
   (HKDF over the PSK, both nonces and an X25519 exchange), ChaCha20-Poly1305 on

@@ -2,23 +2,12 @@
 
 Each end of the link sends one packet per 1 kHz tick when it may, and a rate
 controller decides which ticks may.  The default, :class:`DelayBasedRate`, is
-our reading of BTP (Wirz et al. 2009, "Bidirectional transport protocol for
-teleoperated robots", IEEE TIE 56(9)), of which only the abstract is public:
-minimise the round-trip time while maximising the transmission frequency by
-*avoiding* congestion signals (timeouts and losses) instead of reacting to
-them.  That is delay-based rate control, as in TCP Vegas, LEDBAT (RFC 6817)
-and WebRTC's Google Congestion Control (GCC, draft-ietf-rmcat-gcc-02): a
-queue at the bottleneck shows up as queuing delay long before it overflows,
-so a sender that keeps the queuing delay at a small target never fills the
-buffer, never loses packets to it and keeps the RTT near its minimum.  A
-loss-based sender (:class:`AimdRate`, TCP Reno's additive increase and
-multiplicative decrease) only learns of congestion once the buffer has
-overflowed, so it fills the queue on every cycle: the RTT then carries the
-whole buffer (``queue_bytes / capacity``), which is what a tele-operation
-loop can least afford.  :class:`FixedRate` sends every tick (no control).
-
-The signals the controllers read (what every packet carries, the receiver's
-queuing-delay estimate) and the pacer that turns a rate into ticks are in
+our reading of BTP (Wirz et al. 2009, IEEE TIE 56(9)): delay-based rate
+control as in LEDBAT (RFC 6817) and WebRTC's GCC (draft-ietf-rmcat-gcc-02),
+which keeps the queuing delay at a small target, so the bottleneck's buffer
+never fills; why not loss-based (:class:`AimdRate`, TCP Reno), and its
+limitations, are in ``docs/link.md``.  :class:`FixedRate` sends every tick.
+The signals the controllers read and the pacer are in
 :mod:`telesurg.link._congestion_signals`.
 
 Delay-based law (:class:`DelayBasedRate`), once per feedback interval
@@ -58,20 +47,6 @@ Feedback timeout
 When the peer's reports stop showing progress (no report, or no new packet
 of ours accepted) for ``max(feedback_timeout_s, 3 * srtt)``, the rate halves,
 and again every such period while silent, down to the floor.
-
-Limitations
------------
-As for every delay-based controller (LEDBAT and GCC alike):
-
-* a route that becomes longer by more than the target reads as queuing
-  delay until the old minimum leaves the base history (under 60 s), and
-  the rate sinks towards the floor meanwhile;
-* a buffer shorter than the target never shows the target's delay: the
-  controller then falls back on the loss threshold;
-* loss-based flows sharing the bottleneck fill it anyway, and the
-  delay-based sender yields to them down to its floor (GCC's adaptive
-  threshold, section 5.4, trades delay for share there; a tele-operation
-  link is better served by a priority queue, e.g. DSCP EF).
 """
 
 from __future__ import annotations
@@ -114,7 +89,6 @@ _LOSS_HOLD_DIVISOR = 5.0
 _TIMEOUT_BACKOFF = 0.5
 
 
-# ------------------------------------------------------------------ validation
 def _rate_range(owner: str, min_rate_hz: object, max_rate_hz: object) -> tuple[float, float]:
     lo = positive(owner, "min_rate_hz", min_rate_hz)
     hi = positive(owner, "max_rate_hz", max_rate_hz)
@@ -156,10 +130,6 @@ class RateController(Protocol):
         ...
 
 
-# --------------------------------------------------------------------- pacer
-
-
-# --------------------------------------------------------------- controllers
 class _MeteredRate:
     """Shared state of the controllers: the pacer, the meter, the timeout and the metrics.
 
@@ -309,12 +279,6 @@ class _MeteredRate:
 class DelayBasedRate(_MeteredRate):
     """Delay-based rate control, our reading of BTP (the default; law in the module docstring).
 
-    Keeps the forward queuing delay near ``target_qdelay_s``: increases the
-    rate in proportion to the headroom below the target (RFC 6817's
-    ``off_target``, on the rate), decreases it to ``beta`` times the
-    received rate when above (draft-ietf-rmcat-gcc-02 section 5.5), and by
-    ``loss / 2`` when the loss fraction exceeds ``loss_threshold`` (section 6).
-
     Parameters
     ----------
     min_rate_hz : float, default 100
@@ -394,10 +358,8 @@ class AimdRate(_MeteredRate):
 
     Parameters
     ----------
-    min_rate_hz : float, default 100
-        Floor of the rate, packets/s.
-    max_rate_hz : float, default 1000
-        Ceiling of the rate, packets/s.
+    min_rate_hz, max_rate_hz : float, default 100, 1000
+        Floor and ceiling of the rate, packets/s.
     increase_hz_per_s : float, default 500
         Additive increase per second, packets/s^2 (the same slope as
         :class:`DelayBasedRate` at full headroom).

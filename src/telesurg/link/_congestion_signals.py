@@ -3,31 +3,23 @@ queuing-delay estimate, and the pacer that turns a rate into ticks (:mod:`telesu
 
 Signals
 -------
-Every packet carries the fields below, so feedback arrives with every
-packet from the peer (up to 1 kHz) and needs no clock synchronisation:
-
-* ``rtt_ns = now - echo_time_ns - 1000 * echo_hold_us`` (same clock at both
-  ends of the subtraction);
-* ``rx_count`` and ``rx_highest_seq32`` (u32, wrap): over an interval,
-  ``1 - d(rx_count) / d(rx_highest_seq32)`` is the forward loss fraction and
-  ``d(rx_count) / dt`` the received rate;
-* ``rx_qdelay_us``: the peer's :class:`QueueDelayEstimator` of the forward
-  queuing delay, from one-way delays with an unknown constant clock offset
-  (RFC 6817 section 2.4.2).
+Every packet carries the feedback (header fields of :mod:`telesurg.link._wire`),
+so it arrives with every packet from the peer and needs no clock
+synchronisation: the RTT echo; ``rx_count`` and ``rx_highest_seq32`` (u32,
+wrap), whose increments over an interval give the forward loss fraction
+``1 - d(rx_count) / d(rx_highest_seq32)`` and the received rate; and
+``rx_qdelay_us``, the peer's :class:`QueueDelayEstimator` of the forward
+queuing delay.
 
 Queuing-delay estimator (receiver side, RFC 6817 section 2.4.2)
 ----------------------------------------------------------------
-``delay = now_ns - peer_send_ns`` (plus an unknown constant offset);
-base delay = minimum over :data:`BASE_INTERVALS` = 10 per-interval minima of
-:data:`BASE_INTERVAL_S` = 6 s (the last 54-60 s), current delay = minimum of
-the last :data:`CURRENT_FILTER` = 4 samples, queuing delay = current - base.
-RFC 6817 keeps 10 one-minute minima (BASE_HISTORY); a tele-operation session
-on a LAN lasts minutes and a route change should be learned within a
-minute, hence 6 s intervals.  The shorter history also bounds the error
-from clock skew, which a 1-minute window turns into at most
-``skew * 60 s`` of phantom queuing delay (60 us at 1 ppm, an NTP-disciplined
-``CLOCK_MONOTONIC``; 3 ms at a free-running 50 ppm crystal, where
-``base_interval_s`` should be shortened).
+Queuing delay = current - base delay of ``now_ns - peer_send_ns`` (whose
+unknown constant clock offset cancels).  RFC 6817 keeps 10 one-minute minima
+(BASE_HISTORY); a session on a LAN lasts minutes and a route change should be
+learned within a minute, hence 6 s intervals, which also bound the phantom
+queuing delay from clock skew (``skew * 60 s`` at most: 60 us at 1 ppm, an
+NTP-disciplined ``CLOCK_MONOTONIC``; 3 ms at a free-running 50 ppm crystal,
+where ``base_interval_s`` should be shortened).
 
 Pacer
 -----
@@ -94,15 +86,8 @@ def _ns(seconds: float) -> int:
     return round(seconds * 1e9)
 
 
-# ------------------------------------------------------------- windowed minimum
 class _WindowedMin:
-    """Minimum over a history of per-interval minima (RFC 6817 ``update_base_delay``).
-
-    Intervals are aligned on the first sample; an interval without samples
-    counts as empty, so the history spans ``intervals * interval_ns`` of time
-    (between ``intervals - 1`` and ``intervals`` whole intervals) even across
-    gaps.  O(1) per sample; O(intervals) once per interval.
-    """
+    """Minimum over a history of per-interval minima (RFC 6817 ``update_base_delay``), aligned on the first sample."""
 
     __slots__ = ("_interval_ns", "_hist", "_past", "_cur", "_start_ns")
 
@@ -140,13 +125,8 @@ class _WindowedMin:
         return None if m == _NO_SAMPLE else m
 
 
-# ---------------------------------------------------------- receiver: qdelay
 class QueueDelayEstimator:
     """Forward queuing delay of the peer's packets from one-way delays (RFC 6817 section 2.4.2).
-
-    The clocks need not be synchronised: ``now_ns - peer_send_ns`` is the
-    one-way delay plus an unknown constant offset, which cancels in
-    ``current - base``.
 
     Parameters
     ----------
@@ -233,7 +213,6 @@ class QueueDelayEstimator:
         return min(self.qdelay_ns // 1000, _U32)
 
 
-# ------------------------------------------------------------ the interface
 class _Pacer:
     """Deterministic credit pacer: at most one packet per call, no bursts (module docstring)."""
 
@@ -264,7 +243,6 @@ class _Pacer:
         return False
 
 
-# ----------------------------------------------------------- feedback meter
 class _FeedbackMeter:
     """RTT, loss fraction, received rate and the peer's qdelay, per feedback interval.
 

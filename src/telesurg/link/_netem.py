@@ -78,9 +78,6 @@ _LATENESS_BINS = 2000  # ... up to 20 ms, then one overflow bin
 _PR_SET_TIMERSLACK, _PR_GET_TIMERSLACK = 29, 30
 
 
-# ---------------------------------------------------------------------------------- config
-
-
 @dataclass(frozen=True)
 class NetemConfig:
     """What :class:`NetemProxy` does to each direction.
@@ -237,9 +234,6 @@ def _number(flag: str, value: object, low: float, *, closed: bool, high: float |
     if math.isnan(x) or not ok or (finite and math.isinf(x)):
         raise ConfigError(f"{flag}: expected a number in {interval}, found {value!r}")
     return x
-
-
-# ---------------------------------------------------------------------------------- relay
 
 
 class _Lateness:
@@ -563,9 +557,9 @@ class NetemProxy:
         except OSError:  # BlockingIOError: drained
             pass
 
-    def _drain_listen(self) -> None:
-        sock, buf, view, clock = self._listen, self._buf, self._view, self._clock
-        to_slave = self._to_slave
+    def _received(self, sock: socket.socket) -> Iterator[tuple[int, Address, int]]:
+        """Up to ``_DRAIN_BATCH`` datagrams of ``sock``, each read into the shared buffer: (size, source, ns)."""
+        buf, clock = self._buf, self._clock
         for _ in range(_DRAIN_BATCH):
             try:
                 n, addr = sock.recvfrom_into(buf)
@@ -574,7 +568,11 @@ class NetemProxy:
             except OSError:
                 self._other["recv_errors"] += 1
                 return
-            now = clock.now_ns()
+            yield n, addr, clock.now_ns()
+
+    def _drain_listen(self) -> None:
+        view, to_slave = self._view, self._to_slave
+        for n, addr, now in self._received(self._listen):
             if self._master is None:
                 self._master = self._master_addr = addr
             if addr == self._master:
@@ -583,17 +581,8 @@ class NetemProxy:
                 self._admit_cross(now, n)
 
     def _drain_relay(self) -> None:
-        sock, buf, view, clock = self._relay, self._buf, self._view, self._clock
-        forward, to_master = self._forward, self._to_master
-        for _ in range(_DRAIN_BATCH):
-            try:
-                n, addr = sock.recvfrom_into(buf)
-            except BlockingIOError:
-                return
-            except OSError:
-                self._other["recv_errors"] += 1
-                return
-            now = clock.now_ns()
+        view, forward, to_master = self._view, self._forward, self._to_master
+        for n, addr, now in self._received(self._relay):
             if addr[0] != forward[0] or addr[1] != forward[1]:
                 self._other["foreign"] += 1
             elif self._master is None:
@@ -658,9 +647,6 @@ class NetemProxy:
             counts["pending"] -= 1  # after the send is counted: pending == 0 means settled
             now = clock.now_ns()
         return sent
-
-
-# ---------------------------------------------------------------------------------- helpers
 
 
 def _resolve(what: str, address: object, *, allow_zero_port: bool) -> tuple[Any, ...]:

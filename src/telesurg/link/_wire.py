@@ -1,12 +1,11 @@
-"""The wire format: a fixed 56-byte header, then a fixed body per message type.
+"""The wire format: a fixed 56-byte header, then a fixed body per message type (``docs/link.md``).
 
 Pure functions, no sockets, no keys.  Every integer is big-endian (network
 order); every float is IEEE-754 float32, as Experiment 1's ``bitflip`` model
-assumes.  The header travels in clear and is authenticated as the AEAD's
-associated data (:mod:`telesurg.link._session`); data bodies travel
-encrypted, followed by a 16-byte Poly1305 tag, so a body's length on the wire
-is its plaintext length + 16.  Handshake bodies travel in clear and end in a
-32-byte HMAC-SHA256 (:mod:`telesurg.link._handshake`).
+assumes.  The header travels in clear, authenticated as the AEAD's associated
+data; data bodies travel encrypted, followed by a 16-byte Poly1305 tag;
+handshake bodies travel in clear and end in a 32-byte HMAC-SHA256
+(:mod:`telesurg.link._crypto`).
 
 Header (56 bytes)
 -----------------
@@ -33,23 +32,12 @@ RTT without synchronised clocks (as NTP and BTP do): the receiver of a packet
 whose ``ECHO`` flag is set computes ``now - echo_time_ns - 1000 * echo_hold_us``
 on its own clock.  ``REPORT`` marks the three ``rx_*`` fields as valid.
 
-Bodies (plaintext)
-------------------
-``COMMAND`` (master → slave, 36 bytes): ``x_mm, y_mm, z_mm`` (tool-tip
-position in the port frame), ``qw, qx, qy, qz`` (orientation, unit
-quaternion), ``roll_rad`` (the wrist roll), then ``buttons`` (u32,
-:class:`Button`).
-
-``STATE`` (slave → master, 48 bytes): ``fx_N, fy_N, fz_N, tx_Nm, ty_Nm, tz_Nm``
-(sensed wrench), ``x_mm, y_mm`` (the tool tip's lateral position in the port
-frame: what the operator sees), ``depth_mm`` (the tip's ``z``),
-``tracking_error_mm``, then ``safety_state`` (u32, :class:`SafetyState`) and
-``status`` (u32, :class:`Status`).
-
-``HEARTBEAT``: empty.  ``ESTOP`` and ``BYE``: ``reason`` (u32, < 65536).
-
-``HELLO`` and ``WELCOME`` (96 bytes, clear): a 32-byte random nonce, a 32-byte
-X25519 public key and a 32-byte HMAC-SHA256.
+Bodies (plaintext): ``COMMAND`` (master → slave, 36 bytes) and ``STATE``
+(slave → master, 48 bytes) are the float32 fields of :class:`Command` and
+:class:`State` in order, then their u32 fields; ``HEARTBEAT`` is empty;
+``ESTOP`` and ``BYE`` carry ``reason`` (u32, < 65536); ``HELLO`` and
+``WELCOME`` (96 bytes, clear) a 32-byte nonce, a 32-byte X25519 public key and
+a 32-byte HMAC-SHA256.
 
 Decoding checks everything that can be checked (length, magic, version, type,
 flags, body length for the type, and after authentication every field: finite
@@ -251,7 +239,7 @@ _new_header = tuple.__new__  # a NamedTuple from a tuple of the right length, wi
 
 
 class Command(NamedTuple):
-    """``COMMAND`` body: tool-tip pose in the port frame and the operator's buttons."""
+    """``COMMAND`` body: tool-tip pose in the port frame (unit quaternion), the wrist roll, the :class:`Button` bits."""
 
     x_mm: float
     y_mm: float
@@ -273,7 +261,7 @@ class Command(NamedTuple):
 
 
 class State(NamedTuple):
-    """``STATE`` body: sensed wrench, depth, tracking error and the slave's safety state."""
+    """``STATE`` body: sensed wrench, the tip (port frame), tracking error, :class:`SafetyState` and :class:`Status`."""
 
     fx_N: float
     fy_N: float
