@@ -1,10 +1,8 @@
 """Haptic feedback at the master: force reflection, PED assistance (eqs. 13-15), scaling,
 saturation to the device's limits and a time-domain passivity guard.
 
-Three conditions (the paper's study, section 3.2), named by condition:
-``NA`` (no haptic feedback), ``HA`` (force reflection), ``PEDA`` (force
-reflection plus PED assistance).  See :mod:`telesurg.haptics._renderer` (the law
-and the renderer) and :mod:`telesurg.haptics._expert_region` (the expert region).
+The three conditions of the paper's study (section 3.2), ``NA``, ``HA`` and
+``PEDA``, and the law: :mod:`telesurg.haptics._renderer`.
 
 Example
 -------

@@ -13,19 +13,11 @@ positive into the patient),
   ``F_s,z > 0``).  The hand feels its reaction, ``-F_s``, scaled into the
   device's range by ``s_f`` (:class:`~telesurg.haptics.ForceScaling`).
 * ``P_n = p_n - p_s`` (eq. 13): for each constrained quantity ``p_s`` of the
-  slave, the distance to the edge ``p_n`` of the region the expert model
-  predicts, zero inside it.  The region is the GMR band ``mean +- n sigma``
-  at the slave's current depth (n = 2 by default, ``sigma`` from the
-  diagonal of the GMR covariance), for
-
-  - the lateral deviation of the tip from the expert trajectory
-    (mm, relative to the skin entry point, as the model was trained);
-  - the force, component by component;
-  - the torque, component by component;
-
-  and a virtual wall at the 45 mm maximum penetration depth (section 3.2):
-  one-sided, ``P_n = 45 - depth`` beyond it.  (The region and the law's
-  parameters: :mod:`telesurg.haptics._expert_region`.)
+  slave (the tip's lateral deviation from the skin entry point, mm; the force
+  and the torque, component by component), the distance back to the expert
+  region (:mod:`telesurg.haptics._expert_region`), zero inside it; and a
+  one-sided virtual wall at the 45 mm maximum penetration depth (section
+  3.2), ``P_n = 45 - depth`` beyond it.
 * ``K``: the paper quotes one stiffness, 0.5 N/mm, for all constraints.  It is
   dimensionally a stiffness only for the positional ones (depth, deviation):
   there it is the stiffness **felt at the master**, per millimetre of master
@@ -55,14 +47,12 @@ In HA and PEDA the sum is saturated to the device's peak force and torque
 controller (:mod:`telesurg.haptics._passivity`), separately for the
 translational and the rotational port.
 
-The 1 kHz path is :meth:`HapticRenderer.pack_input` (the renderer's one way
-to fill its input buffer) and :meth:`HapticRenderer.render_into`: one GMR
-``query_into`` (PEDA only), one compiled kernel for the law and the
-saturation and one for the passivity guard, no allocation;
-:meth:`HapticRenderer.output_views` names the parts of its output buffer.
-The checked :meth:`HapticRenderer.render` goes through the same three.  (Compiled
-kernels call only kernels of their own module: numba's on-disk cache does
-not notice edits to another module a cached kernel calls into.)
+The 1 kHz path is :meth:`HapticRenderer.pack_input` and
+:meth:`HapticRenderer.render_into`: one GMR ``query_into`` (PEDA only), one
+compiled kernel for the law and the saturation and one for the passivity
+guard, no allocation; the checked :meth:`HapticRenderer.render` goes through
+the same.  (Compiled kernels call only kernels of their own module: numba's
+on-disk cache does not notice edits to another module a cached kernel calls.)
 """
 
 from __future__ import annotations
@@ -167,9 +157,7 @@ P_DAMPING = 8  # N s/mm
 P_FORCE_GAIN = 9
 P_TORQUE_GAIN = 10
 P_MOTION_SCALE = 11
-P_DT = 12
-P_PASSIVITY = 13  # (kept for the layout; the renderer passes it to the guard)
-N_PARAMS = 14
+N_PARAMS = 12
 
 # GMR buffer offsets (idx vector): force mean, force cov, torque mean, torque cov, deviation mean, deviation cov.
 _N_IDX = 6
@@ -290,14 +278,7 @@ _PO_SCALES = np.array([[1e-3, 1e-3], [1.0, 1.0]])
 class OutputViews(NamedTuple):
     """Views naming the parts of a renderer output buffer (:meth:`HapticRenderer.output_views`).
 
-    Attributes
-    ----------
-    force_N, torque_Nm : ndarray, shape (3,)
-        Force and torque on the operator's hand (port axes; after saturation and passivity control).
-    assistance_force_N, assistance_torque_Nm : ndarray, shape (3,)
-        The assistance part ``K P_n + b V`` before saturation (zero outside PEDA).
-    flags : ndarray, shape (1,)
-        The ``FLAG_*`` bits, as a float.
+    The fields are :class:`HapticOutput`'s arrays; ``flags`` (1,) holds the ``FLAG_*`` bits as a float.
     """
 
     force_N: NDArray[np.float64]
@@ -351,9 +332,7 @@ class HapticRenderer:
     Parameters
     ----------
     mode : FeedbackMode or {"NA", "HA", "PEDA"}
-        What to render.
-    scaling : ForceScaling, optional
-        Slave-to-master scaling and device limits (default ``ForceScaling()``).
+    scaling : ForceScaling, default ForceScaling()
     assistance : PEDAssistance, optional
         The expert model's region; required for ``PEDA``, ignored otherwise.
     dt_s : float, default 1e-3
@@ -409,8 +388,6 @@ class HapticRenderer:
         p[P_FORCE_GAIN] = params.force_gain
         p[P_TORQUE_GAIN] = params.torque_gain
         p[P_MOTION_SCALE] = params.motion_scale
-        p[P_DT] = self.dt_s
-        p[P_PASSIVITY] = 1.0 if self.passivity else 0.0
         self._p = p
         self._po = np.zeros(2 * _PO_STATE)
         a = self.assistance
@@ -430,12 +407,8 @@ class HapticRenderer:
     """Fill an input buffer (:meth:`input_buffer`) for :meth:`render_into` (compiled; the 1 kHz path).
 
     ``pack_input(fx, fy, fz, tx, ty, tz, depth_mm, deviation_x_mm, deviation_y_mm, in_tissue, motion, inp)``:
-    the slave's wrench (the tool's load on the tissue, port axes, N and N m), its
-    tip depth below the skin at rest (mm), the tip's lateral offset from the skin
-    entry point (mm) and 1.0 once the tool is in the tissue (else 0.0); ``motion``
-    (``MOTION_SIZE`` = 12,) the master's motion in port axes -- velocity (mm/s),
-    angular velocity (rad/s), position from the master reference (mm) and the
-    rotation from the home orientation as a rotation vector (rad), three each.
+    :meth:`render`'s arguments as floats (``in_tissue`` 1.0 or 0.0), ``motion`` (``MOTION_SIZE``,) the
+    master's velocity, angular velocity, position and rotation vector, three each.
     """
 
     @staticmethod
@@ -521,14 +494,11 @@ class HapticRenderer:
             Lateral offset of the tip from the skin entry point, mm.
         in_tissue : bool
             Whether the tool has entered the tissue (the band applies).
-        master_velocity_mm_per_s : array_like, shape (3,)
-            The master's velocity in port axes, mm/s.
-        master_angular_velocity_rad_per_s : array_like, shape (3,)
-            The master's angular velocity, rad/s.
+        master_velocity_mm_per_s, master_angular_velocity_rad_per_s : array_like, shape (3,)
+            The master's velocity and angular velocity in port axes.
         master_position_mm, master_angle_rad : array_like, shape (3,)
-            The master's position (port axes, mm) and orientation (rotation
-            vector, rad): the passivity observer integrates the energy over
-            their increments between calls.
+            The master's position (from the master reference) and orientation (rotation vector from
+            home): the passivity observer integrates the energy over their increments between calls.
 
         Returns
         -------
