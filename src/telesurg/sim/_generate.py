@@ -1,13 +1,12 @@
 """Synthetic expert demonstrations: operator + tool + wall + sensor at 1 kHz.
 
-The tool and the operator's hand form one mass on the hand impedance (see
-:mod:`telesurg.sim._operator`); the wall (:class:`LayeredTissue`) pushes back.
+The tool and the operator's hand form one mass on the hand impedance
+(:mod:`telesurg.sim._operator`); the wall (:class:`LayeredTissue`) pushes back.
 Each control step integrates the mass semi-implicitly (damping implicit,
 symplectic Euler; physics steps of at most 1 ms), then evaluates the wall at
-the new tip position.  Laterally the tip sits where the hand's lateral
-stiffness balances the wall's (quasi-static).  The recorded wrench then goes
-through a model of the ATI Nano25 (SI-125-3 calibration) and the position
-through a tracker with 0.02 mm noise (see :mod:`telesurg.sim._sensor`).
+the new tip position; laterally the tip sits where the hand's lateral
+stiffness balances the wall's (quasi-static).  The recording goes through
+:mod:`telesurg.sim._sensor`'s models.
 """
 
 from __future__ import annotations
@@ -63,10 +62,8 @@ class InsertionTruth:
         Its time, s (NaN if never).
     punctures : tuple of PunctureEvent
         Layers giving way, in order.
-    tissue : TissueParams
-        The patient.
-    operator : OperatorParams
-        The operator's technique.
+    tissue, operator : TissueParams, OperatorParams
+        The patient and the operator's technique.
     completed : bool
         False if the insertion hit the time limit before the operator finished.
     """
@@ -214,7 +211,6 @@ def simulate_insertion(
     rate_hz : float, default 1000.0
         Sampling rate of the recording, Hz (physics runs at >= 1 kHz regardless).
     demo_id : str, default "1"
-        Id of the demonstration.
     max_duration_s : float, default 60.0
         Time limit of the recording, s.
 
@@ -260,11 +256,8 @@ def generate_demonstrations(
     n : int
         Number of demonstrations (>= 1); ids are ``"1"`` .. ``str(n)``.
     rng : numpy.random.Generator
-        Source of randomness (owned by the caller).
     operator : {"expert", "novice"}, default "expert"
-        Population of the operators.
     rate_hz : float, default 1000.0
-        Sampling rate, Hz.
 
     Returns
     -------
@@ -328,11 +321,9 @@ def true_mean_profile(
     depth_mm : array_like, shape (m,)
         Depth grid from the true skin contact, mm (finite).
     rng : numpy.random.Generator
-        Source of randomness (owned by the caller).
     n_mc : int, default 200
         Number of simulated insertions (>= 1).  Each costs ~0.1-0.2 s.
     operator : {"expert", "novice"}, default "expert"
-        Operator population.
 
     Returns
     -------

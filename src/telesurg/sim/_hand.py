@@ -5,18 +5,11 @@ on the trocar) and the tele-operator at the master
 (:class:`telesurg.teleop.Teleoperator`) perceive different things, but they
 press, hesitate, feel a pop, arrest, hold and retract alike, and their hands
 drift and tremble alike.  That shared part lives here, once:
-
-* :class:`InsertionTask` -- the states of the task (paper, Fig. 2: approach
-  (A), pressing (B), arrest and hold (C), an optional small retraction) and,
-  in each, the trocar speed the hand aims at: the hesitant pressing speed
-  blended in after contact, pop detection on a felt force, the arrest, the
-  hold and retraction, and the twisting technique (fading in after contact
-  and out after the arrest).  Each operator decides *when* to touch, pause
-  and arrest from what it perceives; the task does the rest.
-* :class:`DriftAndTremor` -- the hand's slow lateral drift (two sinusoids in
-  random directions, zero at the start) and its physiological tremor (white
-  noise shaped by a resonance at the tremor frequency, scaled to the
-  technique's amplitude).
+:class:`InsertionTask` (the states of the task, paper Fig. 2, and the trocar
+speed the hand aims at in each: each operator decides *when* to touch, pause
+and arrest from what it perceives; the task does the rest) and
+:class:`DriftAndTremor` (two slow sinusoids in random directions, zero at the
+start, and white noise shaped by a resonance at the tremor frequency).
 """
 
 from __future__ import annotations
@@ -53,19 +46,22 @@ class TaskPhase(IntEnum):
 class InsertionTask:
     """The task's state machine and the trocar speed the hand aims at (the 1 kHz path: unchecked).
 
+    Approach (A), pressing (B) at the hesitant speed blended in after contact,
+    pops on a felt force, arrest and hold (C), an optional small retraction,
+    and the twisting technique (fading in after contact, out after the arrest).
+
     Parameters
     ----------
     technique : OperatorParams
-        Speeds, hesitation, twisting, hold and retraction (validated by the caller).
+        Validated by the caller.
     pop_drop_N : float
-        Smallest sudden drop of the felt force taken for a pop, N (the drop
-        must also be 40 % of the peak before it).
+        Smallest sudden drop of the felt force taken for a pop, N (also 40 % of the peak before it).
     dt_s : float
         Step length, s.
     z_ref_mm : float
         Axial reference of the hand at the start, mm.
     hesitation_phase_rad, twist_phase_rad : float
-        Phases of the hesitation and of the twisting (drawn by the caller).
+        Drawn by the caller.
 
     Attributes
     ----------
@@ -189,10 +185,8 @@ class DriftAndTremor:
     Parameters
     ----------
     technique : OperatorParams
-        Drift and tremor amplitudes and frequencies.
     rng : numpy.random.Generator
-        Source of the drift's frequency and directions (drawn here) and of the
-        tremor (drawn by :meth:`tremor`), owned by the caller.
+        Draws the drift's frequency and directions here, the tremor in :meth:`tremor`.
     n : int
         Steps of tremor per :meth:`tremor` block.
     dt_s : float

@@ -8,13 +8,8 @@ a chosen speed pulls the tool (with the hand's mass) through a hand stiffness
 
 The force stored in the hand spring while the wall resists is what plunges the
 tool forward when the peritoneum gives way; the operator arrests the plunge
-only after a reaction delay.  On top of the axial reference the operator
-twists the trocar back and forth (the alternating twisting technique), drifts
-slowly sideways and trembles (physiological tremor, 8-12 Hz).
-
-States of the task (paper, Fig. 2): approach from above the skin (A), contact
-and pressing through the layers (B), breakthrough, arrest and hold (C), then an
-optional small retraction.
+only after a reaction delay.  The task's states, the twisting, drift and
+tremor are :mod:`telesurg.sim._hand`'s.
 """
 
 from __future__ import annotations
@@ -62,15 +57,14 @@ class Operator:
     Parameters
     ----------
     params : OperatorParams
-        The technique (validated here).
+        Validated here.
 
     Notes
     -----
-    Call :meth:`reset` with a generator to draw the realisation (tremor,
-    drift and phases), then :meth:`step` once per control step.  The hand
-    senses the axial force it pushes with and is told when the trocar is in
-    the cavity (the gas escaping through the opened cannula), which ends the
-    pressing.
+    :meth:`reset` draws the realisation (tremor, drift, phases), then
+    :meth:`step` runs once per control step.  The hand senses the axial force
+    it pushes with and is told when the trocar is in the cavity (the gas
+    escaping through the opened cannula), which ends the pressing.
     """
 
     def __init__(self, params: OperatorParams) -> None:
@@ -102,11 +96,9 @@ class Operator:
         Parameters
         ----------
         rng : numpy.random.Generator
-            Source of randomness, owned by the caller.  The operator keeps it
-            and draws its tremor from it in blocks of a few seconds as the
-            insertion goes on.
+            Kept: the tremor is drawn from it in blocks of a few seconds as the insertion goes on.
         dt_s : float
-            Step length the operator will be stepped with, s (> 0).
+            Step length, s (> 0).
         """
         p = self.params
         check_rng("Operator.reset", rng)
@@ -128,11 +120,7 @@ class Operator:
         self._ready = True
 
     def _draw_block(self) -> None:
-        """Lateral and tremor references for the next ``_BLOCK`` steps.
-
-        Consecutive tremor blocks are cross-faded over ``_OVERLAP`` steps with
-        a cos/sin window, which keeps the variance of independent blocks.
-        """
+        """Lateral and tremor references of the next ``_BLOCK`` steps, cross-faded (cos/sin) over ``_OVERLAP``."""
         tremor = self._wander.tremor()
         if self._tremor_tail is not None:
             theta = (np.arange(_OVERLAP) + 0.5) * (0.5 * math.pi / _OVERLAP)
@@ -150,11 +138,9 @@ class Operator:
         Parameters
         ----------
         t_s : float
-            Time, s.
         tip_z_mm : float
-            Current tool-tip ``z``, mm.
         force_z_N : float
-            Axial force the tool currently applies to the tissue, N (felt by the hand).
+            Axial force the tool currently applies to the tissue (felt by the hand).
         through : bool
             Whether the trocar is in the cavity.
 

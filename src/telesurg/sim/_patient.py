@@ -207,7 +207,6 @@ def sample_tissue(rng: np.random.Generator) -> TissueParams:
     Parameters
     ----------
     rng : numpy.random.Generator
-        Source of randomness (owned by the caller).
 
     Returns
     -------

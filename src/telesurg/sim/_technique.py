@@ -172,7 +172,6 @@ def sample_expert(rng: np.random.Generator) -> OperatorParams:
     Parameters
     ----------
     rng : numpy.random.Generator
-        Source of randomness (owned by the caller).
 
     Returns
     -------
@@ -213,7 +212,6 @@ def sample_novice(rng: np.random.Generator) -> OperatorParams:
     Parameters
     ----------
     rng : numpy.random.Generator
-        Source of randomness (owned by the caller).
 
     Returns
     -------

@@ -143,13 +143,11 @@ class LayeredTissue:
         self._weps = float(params.twist_rate_eps_rad_per_s)
         self.reset()
 
-    # -- state ---------------------------------------------------------------------------------
     def reset(self, time_s: float = 0.0) -> None:
         """Intact wall, at rest, no contact; tissue clock set to ``time_s``."""
         self._t = float(time_s)
         self._r = 0  # layers ruptured
         self._s_cut = 0.0  # material depth of the cut front, mm
-        self._s_tip = -math.inf  # material depth of the tip, mm
         self._len = 0.0  # shaft length in contact with the wall, mm
         self._dahl = 0.0  # Dahl friction state in [-1, 1]
         self._z_prev: float | None = None
@@ -220,7 +218,6 @@ class LayeredTissue:
                     (k_hand_N_per_mm * y_ref_mm + kt * self._ye) / (k_hand_N_per_mm + kt))
         return x_ref_mm, y_ref_mm
 
-    # -- stepping ------------------------------------------------------------------------------
     def step(
         self, tip_position_mm: NDArray[np.float64], axial_rate_rad_per_s: float, dt_s: float
     ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
@@ -256,12 +253,7 @@ class LayeredTissue:
         return np.array([fx, fy, fz]), np.array([tx, ty, tz])
 
     def step_unchecked(self, x: float, y: float, z: float, omega: float, dt: float) -> tuple[float, ...]:
-        """:meth:`step` on scalars without input checks (the 1 kHz path).
-
-        ``x, y, z``: tool-tip position, mm; ``omega``: axial rotation rate,
-        rad/s; ``dt``: step, s (> 0).  Returns ``(fx, fy, fz, tx, ty, tz)``
-        (N, N m).
-        """
+        """:meth:`step` on scalars (mm, rad/s, s), unchecked (the 1 kHz path): ``(fx, fy, fz, tx, ty, tz)``."""
         self._t += dt
         ff = self._shaft_friction(z)
         fz, s_tip = self._front(z, ff)
@@ -272,10 +264,7 @@ class LayeredTissue:
         return 2.0 * force_N / (self._k1 + math.sqrt(self._k1sq + 4.0 * self._k2 * abs(force_N)))
 
     def _shaft_friction(self, z: float) -> float:
-        """Advance the Dahl friction state to the tip at ``z``; the shaft friction, N (last step's contact length).
-
-        The state is exact for a monotone displacement within the step.
-        """
+        """Advance the Dahl state to the tip at ``z`` (exact for a monotone step); the shaft friction, N."""
         zp = self._z_prev
         if zp is not None:
             dz = z - zp
@@ -287,11 +276,7 @@ class LayeredTissue:
         return self._mu * self._len * self._dahl
 
     def _front(self, z: float, ff: float) -> tuple[float, float]:
-        """The tip at ``z`` against the layers (punctures, cutting, tenting) with shaft friction ``ff``.
-
-        Returns the axial load ``fz`` (front force plus friction, N) and the
-        material depth of the tip, mm; records punctures and the wall's tenting.
-        """
+        """The tip at ``z`` against the layers with shaft friction ``ff``: axial load (N), tip's material depth (mm)."""
         k1 = self._k1
         k2 = self._k2
         tent = self._tent_mm
@@ -357,7 +342,6 @@ class LayeredTissue:
             s_cut = b[r]
         self._r = r
         self._s_cut = s_cut
-        self._s_tip = s_tip
         fz = front + ff
         self._w = tent(fz)
         if ruptured_now:  # the force after a puncture is the end of its step's
@@ -368,11 +352,7 @@ class LayeredTissue:
         return fz, s_tip
 
     def _loads(self, x: float, y: float, fz: float, s_tip: float, omega: float) -> tuple[float, ...]:
-        """The wrench ``(fx, fy, fz, tx, ty, tz)`` of the axial load ``fz``, the shaft in the wall and the twist.
-
-        Also dates the skin contact (the first positive load; the entry point
-        is the tip's lateral position then) and updates the contact length.
-        """
+        """The wrench of the axial load ``fz``, the shaft in the wall and the twist; dates the skin contact."""
         if self._contact_t is None and fz > 0.0:
             self._contact_t = self._t
             self._xe = x
@@ -394,12 +374,7 @@ class LayeredTissue:
         return fx, fy, fz, tx, ty, tz
 
     def _solve_indentation(self, x_rel: float, f1: float, a1: float, a2: float, d_hi: float) -> float:
-        """Indentation ``d`` in (0, d_hi] with ``w(f1 + a1 d + a2 d^2) + d = x_rel``.
-
-        Safeguarded Newton from the last step's value; ``w`` is the inverse of
-        the tenting spring.  The residual is increasing in ``d``, negative at
-        0 and non-negative at ``d_hi``.
-        """
+        """Indentation ``d`` in (0, d_hi] with ``w(f1 + a1 d + a2 d^2) + d = x_rel`` (safeguarded Newton)."""
         k1 = self._k1
         k2 = self._k2
         k1sq = k1 * k1
