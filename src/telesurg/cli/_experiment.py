@@ -1,8 +1,7 @@
-"""``telesurg experiment transmission|delay`` and ``telesurg replay``.
+"""``telesurg experiment transmission|delay|assistance`` and ``telesurg replay``.
 
-Registered on the main app by :func:`register_experiment_commands`.  Bad
-input raises :class:`~telesurg.errors.ConfigError` / ``DataError``, which the
-app's ``main()`` turns into one ``error: …`` line and exit status 2.
+Registered on the main app by :func:`register_experiment_commands`.  Bad input raises
+:class:`~telesurg.errors.ConfigError` / ``DataError``: one ``error: …`` line and exit status 2.
 """
 
 from __future__ import annotations
@@ -42,8 +41,6 @@ WorkersOpt = Annotated[int | None, typer.Option("--workers", min=1, help="Local 
 DaskOpt = Annotated[str | None, typer.Option("--dask", help="Run on a Dask cluster: scheduler ADDRESS.")]
 QuickOpt = Annotated[bool, typer.Option("--quick", help="A small configuration (about a minute on 2 cores).")]
 SmokeOpt = Annotated[bool, typer.Option("--smoke", help="The tests' smoke configuration (seconds).")]
-
-
 
 
 @contextmanager
@@ -128,34 +125,58 @@ def _run_sweep(
     return summary
 
 
-# ------------------------------------------------------------------ transmission
-@experiment_app.command()
-def transmission(
-    demos: DemosOpt = None,
-    model: ModelOpt = None,
-    out: OutOpt = Path("telesurg-out"),
-    seeds: SeedsOpt = None,
-    seed: SeedOpt = 2013,
-    workers: WorkersOpt = None,
-    dask: DaskOpt = None,
-    quick: QuickOpt = False,
-    smoke: SmokeOpt = False,
-    as_json: JsonOpt = False,
-) -> None:
-    """Experiment 1 (Fig. 7): transmission errors and packet loss, PED against every baseline."""
+def _sweep_command(name: str, title: str, doc: str, parts: Callable[[], tuple[Any, ...]],
+                   human: Callable[[dict[str, Any]], None]) -> Callable[..., None]:
+    """Register ``transmission`` or ``delay`` with help ``doc``; ``parts()`` gives its run, section and configs."""
+
+    def command(
+        demos: DemosOpt = None,
+        model: ModelOpt = None,
+        out: OutOpt = Path("telesurg-out"),
+        seeds: SeedsOpt = None,
+        seed: SeedOpt = 2013,
+        workers: WorkersOpt = None,
+        dask: DaskOpt = None,
+        quick: QuickOpt = False,
+        smoke: SmokeOpt = False,
+        as_json: JsonOpt = False,
+    ) -> None:
+        run, make_section, full, quick_cfg, smoke_cfg = parts()
+        cfg = _pick(quick, smoke, full(), quick_cfg, smoke_cfg)
+        summary = _run_sweep(name, title, run, make_section, cfg, seeds, seed, demos, model, out, workers, dask,
+                             as_json)
+        emit(summary, as_json, lambda: human(summary))
+
+    command.__doc__ = doc
+    return experiment_app.command(name)(command)
+
+
+def _transmission_parts() -> tuple[Any, ...]:
     from telesurg.experiments import TransmissionConfig, run_transmission
     from telesurg.report import transmission_section
 
-    cfg = _pick(quick, smoke, TransmissionConfig(), TransmissionConfig.quick, TransmissionConfig.smoke)
-    summary = _run_sweep("transmission", "telesurg: transmission experiment", run_transmission, transmission_section,
-                         cfg, seeds, seed, demos, model, out, workers, dask, as_json)
-    emit(summary, as_json, lambda: _print_transmission(summary))
+    cfg = TransmissionConfig
+    return run_transmission, transmission_section, cfg, cfg.quick, cfg.smoke
+
+
+def _delay_parts() -> tuple[Any, ...]:
+    from telesurg.experiments import DelayConfig, run_delay
+    from telesurg.report import delay_section
+
+    def quick_cfg() -> DelayConfig:
+        return DelayConfig(seeds=4, n_demos=6, kmax=6, operators=("expert",))
+
+    return run_delay, delay_section, DelayConfig, quick_cfg, DelayConfig.smoke
 
 
 def _fmt(x: Any) -> str:
     if x is None:
         return "–"
     return f"{x:.3g}" if abs(x) < 1e4 else f"{x:.2e}"
+
+
+def _pct(x: Any) -> str:
+    return "–" if x is None else f"{100 * x:.1f}%"
 
 
 def _print_transmission(s: dict[str, Any]) -> None:
@@ -186,48 +207,94 @@ def _print_transmission(s: dict[str, Any]) -> None:
                f"({s['seconds'].get('total', 0):.0f} s)")
 
 
-def _pct(x: Any) -> str:
-    return "–" if x is None else f"{100 * x:.1f}%"
+def _print_delay(summary: dict[str, Any]) -> None:
+    from rich.table import Table
+
+    preds = summary["predictors"]
+    t = Table("delay (ms)", *[f"force {p}" for p in preds], *[f"pos {p}" for p in preds],
+              title="RMS against the current truth (N, mm)")
+    for c in summary["cells"]:
+        t.add_row(f"{c['delay_ms']:g}", *[_fmt(c.get("force_rms_N", {}).get(p, {}).get("mean")) for p in preds],
+                  *[_fmt(c.get("position_rms_mm", {}).get(p, {}).get("mean")) for p in preds])
+    Console().print(t)
+    _err.print(f"wrote {summary['files']['json']} and {summary['files']['report']}")
 
 
-# ------------------------------------------------------------------ delay
-@experiment_app.command()
-def delay(
-    demos: DemosOpt = None,
-    model: ModelOpt = None,
+transmission = _sweep_command(
+    "transmission", "telesurg: transmission experiment",
+    "Experiment 1 (Fig. 7): transmission errors and packet loss, PED against every baseline.",
+    _transmission_parts, _print_transmission)
+delay = _sweep_command("delay", "telesurg: delay sweep",
+                       "Beyond the paper: one-way delay {0, 20, 50, 100, 200} ms with jitter at 10% loss.",
+                       _delay_parts, _print_delay)
+
+
+# ------------------------------------------------------------------ assistance
+def assistance(
+    participants: Annotated[int, typer.Option("--participants", min=3, help="Simulated novices (3 groups).")] = 15,
+    trials: Annotated[int, typer.Option("--trials", min=1, help="Trials per participant.")] = 5,
+    seed: Annotated[int, typer.Option("--seed", min=0, help="Seed of the study.")] = 2016,
     out: OutOpt = Path("telesurg-out"),
-    seeds: SeedsOpt = None,
-    seed: SeedOpt = 2013,
+    demos: Annotated[Path | None, typer.Option("--demos", help="Fit the expert model on these demonstrations (CSV).")]
+    = None,
+    model: Annotated[Path | None, typer.Option("--model", help="Use this expert model (JSON).")] = None,
     workers: WorkersOpt = None,
     dask: DaskOpt = None,
-    quick: QuickOpt = False,
-    smoke: SmokeOpt = False,
+    counterfactual: Annotated[bool, typer.Option("--counterfactual",
+                                                 help="Also run every participant in every condition (3x time).")]
+    = False,
     as_json: JsonOpt = False,
 ) -> None:
-    """Beyond the paper: one-way delay {0, 20, 50, 100, 200} ms with jitter at 10% loss."""
-    from telesurg.experiments import DelayConfig, run_delay
-    from telesurg.report import delay_section
+    """Experiment 2 (section 3.2): novices with no haptic feedback (NA), force reflection (HA) or PEDA."""
+    from telesurg.experiments import AssistanceConfig, run_assistance
+    from telesurg.report import assistance_section
 
-    def quick_cfg() -> DelayConfig:
-        return DelayConfig(seeds=4, n_demos=6, kmax=6, operators=("expert",))
+    if demos is not None and model is not None:
+        raise ConfigError("give at most one of --demos and --model")
+    ds, expert = _inputs(demos, model)
+    if ds is not None:
+        from telesurg.model import ExpertModel
 
-    cfg = _pick(quick, smoke, DelayConfig(), quick_cfg, DelayConfig.smoke)
-    summary = _run_sweep("delay", "telesurg: delay sweep", run_delay, delay_section, cfg, seeds, seed, demos, model,
-                         out, workers, dask, as_json)
+        expert = ExpertModel().fit(ds)
+    cfg = AssistanceConfig(participants=participants, trials=trials, seed=seed, expert_model=expert,
+                           counterfactual=counterfactual)
+    ex = _executor(workers, dask)
+    t0 = time.perf_counter()
+    with _progress("assistance", as_json) as cb:
+        result = run_assistance(cfg, executor=ex, progress=cb)  # the study's seed: cfg.seed
+    result.seconds["total"] = time.perf_counter() - t0
+    out.mkdir(parents=True, exist_ok=True)
+    full = result.to_dict()
+    full["files"] = _save(out, "assistance", "telesurg: haptic assistance experiment", full,
+                          lambda: assistance_section(result, out))
+    emit(full, as_json, lambda: _print_assistance(result, full))
 
-    def human() -> None:
-        from rich.table import Table
 
-        preds = summary["predictors"]
-        t = Table("delay (ms)", *[f"force {p}" for p in preds], *[f"pos {p}" for p in preds],
-                  title="RMS against the current truth (N, mm)")
-        for c in summary["cells"]:
-            t.add_row(f"{c['delay_ms']:g}", *[_fmt(c.get("force_rms_N", {}).get(p, {}).get("mean")) for p in preds],
-                      *[_fmt(c.get("position_rms_mm", {}).get(p, {}).get("mean")) for p in preds])
-        Console().print(t)
-        _err.print(f"wrote {summary['files']['json']} and {summary['files']['report']}")
+def _print_assistance(result: Any, summary: dict[str, Any]) -> None:
+    from rich.table import Table
 
-    emit(summary, as_json, human)
+    t1 = Table("metric", "NA", "HA", "PEDA", "p exact", title="Table 1: group means (paper in brackets)")
+    for r in result.table1():
+        t1.add_row(r["metric"], *(f"{r[g]:.2f} ({r[g + '_paper']:g})" for g in ("NA", "HA", "PEDA")),
+                   f"{r['p']:.4f} ({r['p_paper']:g})")
+    t2 = Table("comparison", "PD", "PF", "DV", title="Table 2: exact Kruskal-Wallis p, participant means (paper)")
+    for r in result.table2():
+        t2.add_row(r["comparison"], *(f"{r[m]:.4f} ({r[m + '_paper']:g})" for m in ("PD", "PF", "DV")))
+    console = Console()
+    console.print(t1)
+    console.print(t2)
+    if result.counterfactual is not None:
+        t3 = Table("paired difference", "PD (mm)", "PF (N)", "DV (mm)", title="Counterfactual: same participants")
+        for name, by in result.counterfactual["paired"].items():
+            t3.add_row(name.replace("_vs_", " - "), *(f"{by[m]['mean']:+.2f} ± {by[m]['se']:.2f}"
+                                                      for m in ("PD", "PF", "DV")))
+        console.print(t3)
+    done = "all" if result.completion["all_participants_completed"] else "NOT all"
+    _err.print(f"{done} participants completed every trial; wrote {summary['files']['json']} and "
+               f"{summary['files']['report']} ({result.seconds.get('total', 0.0):.0f} s)")
+
+
+experiment_app.command("assistance")(assistance)
 
 
 # ------------------------------------------------------------------ replay
@@ -269,18 +336,9 @@ def replay(
 
 
 def register_experiment_commands(app: typer.Typer) -> None:
-    """Add ``experiment …`` and ``replay`` to the ``telesurg`` app.
+    """Add ``experiment …`` and ``replay`` to the main ``telesurg`` app.
 
-    Parameters
-    ----------
-    app : typer.Typer
-        The main app.
-
-    Notes
-    -----
-    The commands' own docstrings are their ``--help`` texts (typer), so they
-    carry no numpydoc sections; each option documents itself.
+    The commands' docstrings are their ``--help`` texts (typer), so they carry no numpydoc sections.
     """
     app.add_typer(experiment_app, name="experiment")
     app.command("replay")(replay)
-from telesurg.cli import _study_cli  # noqa: E402,F401 - registers "experiment assistance" on experiment_app
