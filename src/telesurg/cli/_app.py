@@ -31,11 +31,8 @@ app = typer.Typer(
 _err = err_console
 
 
-
 class CliError(Exception):
     """A one-line reason to exit with status 2."""
-
-
 
 
 @contextmanager

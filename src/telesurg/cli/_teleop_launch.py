@@ -1,17 +1,8 @@
 """``telesurg teleop``: slave, ``netem`` and master as three processes on loopback for one run.
 
-The one-command demo of the live runtime.  Order: the default model is
-built (or read from its cache) here first, so the children never race to fit
-it; a temporary key is written unless ``--key`` is given; the slave starts and
-reports its ephemeral port through a ready file, then ``netem`` (forwarding
-to the slave), then the master (connecting to ``netem``).  The run ends when
-the master ends (the trial is over or ``--duration-s`` passed): it says BYE,
-the slave stops on it (or is sent SIGTERM two seconds later), and ``netem`` is
-sent SIGTERM.  Ctrl-C or SIGTERM stop the master first, the same way.  Every
-child's stdout is its one JSON object; stderr goes to ``OUT/<name>.stderr``.
-
-The printed object (DESIGN.md's contract) joins the children's halves and
-the two logs (:func:`telesurg.teleop.compare_sessions`).
+The order and the shutdown are in ``docs/teleop.md``.  The default model is built (or read from its cache)
+here first, so the children never race to fit it; each child's stdout is its one JSON object, its stderr
+goes to ``OUT/<name>.stderr``, and the printed object joins the children's halves and the two logs.
 """
 
 from __future__ import annotations
@@ -42,6 +33,7 @@ from telesurg.cli._teleop_cli import (
     _predictor,
     _rate,
     _seed,
+    _view,
 )
 from telesurg.errors import ConfigError
 
@@ -254,7 +246,7 @@ def teleop(
                            *(["--linger"] if linger else [])]
             master = Child("master", master_args, out_dir)
             children.append(master)
-            _watch(master, [slave, master], _show(as_json, view))
+            _watch(master, [slave, master], _view(as_json, view))
             results["master"] = master.wait(30.0)
             results["slave"] = _finish(slave, SLAVE_GRACE_S)
             if netem is not None:
@@ -292,14 +284,6 @@ def _live_args(log: Path, out_dir: Path, duration_s: float | None, foxglove: boo
     if realtime:
         args += ["--realtime", "--cpu", str(cpu)]
     return args
-
-
-def _show(as_json: bool, view: bool | None) -> Any:
-    if view is False or (view is None and (as_json or not _err.is_terminal)):
-        return None
-    from telesurg.cli._teleop_view import StatusLine
-
-    return StatusLine(_err)
 
 
 def _watch(master: Child, children: list[Child], view: Any) -> None:
