@@ -38,7 +38,6 @@ class RawScores:
     realised_loss, realised_error : ndarray, shape (n_seeds, n_cells)
     n_samples : list of int
         Stream length per seed.
-    period_s : float
     """
 
     rms: np.ndarray

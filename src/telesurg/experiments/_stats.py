@@ -28,11 +28,8 @@ class MeanCI:
 
     Attributes
     ----------
-    mean : float
     lo, hi : float
         Interval bounds (NaN when ``n < 2`` or a value is not finite).
-    n : int
-        Number of values.
     """
 
     mean: float
@@ -59,7 +56,6 @@ class PairedDifference:
         ``b`` (NaN if ``mean(b)`` is zero or not finite).
     wins : int
         Seeds with ``a < b``.
-    n : int
     """
 
     diff: MeanCI
