@@ -220,13 +220,12 @@ def _print_delay(summary: dict[str, Any]) -> None:
     _err.print(f"wrote {summary['files']['json']} and {summary['files']['report']}")
 
 
-transmission = _sweep_command(
-    "transmission", "telesurg: transmission experiment",
-    "Experiment 1 (Fig. 7): transmission errors and packet loss, PED against every baseline.",
-    _transmission_parts, _print_transmission)
-delay = _sweep_command("delay", "telesurg: delay sweep",
-                       "Beyond the paper: one-way delay {0, 20, 50, 100, 200} ms with jitter at 10% loss.",
-                       _delay_parts, _print_delay)
+_sweep_command("transmission", "telesurg: transmission experiment",
+               "Experiment 1 (Fig. 7): transmission errors and packet loss, PED against every baseline.",
+               _transmission_parts, _print_transmission)
+_sweep_command("delay", "telesurg: delay sweep",
+               "Beyond the paper: one-way delay {0, 20, 50, 100, 200} ms with jitter at 10% loss.",
+               _delay_parts, _print_delay)
 
 
 # ------------------------------------------------------------------ assistance
