@@ -109,9 +109,7 @@ def _jjt(jac: np.ndarray, free: np.ndarray) -> np.ndarray:  # pragma: no cover -
 
 
 @njit(cache=True, nogil=True)
-def _damping2_from_jjt(
-    jjt: np.ndarray, low: np.ndarray, params: np.ndarray
-) -> float:  # pragma: no cover - compiled
+def _damping2_from_jjt(jjt: np.ndarray, low: np.ndarray, params: np.ndarray) -> float:  # pragma: no cover - compiled
     """Nakamura-Hanafusa ``lambda^2``; leaves the Cholesky factor of ``jjt`` in ``low``."""
     w = 0.0
     if _cholesky(jjt, low):
@@ -127,29 +125,15 @@ def _damping2_from_jjt(
 
 @njit(cache=True, nogil=True)
 def damping2(jac: np.ndarray, params: np.ndarray) -> float:  # pragma: no cover - compiled
-    """``lambda^2`` of eq. 11 at ``J`` for velocity control (Nakamura & Hanafusa 1986).
-
-    ``w = sqrt(det(J J^T))``; ``lambda^2 = lambda_max^2 (1 - w/w0)^2`` if
-    ``w < w0``, else 0.
-    """
+    """``lambda^2`` of eq. 11 at ``J`` for velocity control (Nakamura & Hanafusa 1986; module docstring of ``_ik``)."""
     free = np.ones(jac.shape[1])
     return _damping2_from_jjt(_jjt(jac, free), np.empty((6, 6)), params)
 
 
 @njit(cache=True, nogil=True)
-def joint_rate(
-    jac: np.ndarray,
-    xdot: np.ndarray,
-    q: np.ndarray,
-    q_c: np.ndarray,
-    active: np.ndarray,
-    w: np.ndarray,
-    free: np.ndarray,
-    params: np.ndarray,
-    damping_factor: float,
-    max_secondary: float,
-    qdot: np.ndarray,
-) -> float:  # pragma: no cover - compiled
+def joint_rate(jac: np.ndarray, xdot: np.ndarray, q: np.ndarray, q_c: np.ndarray, active: np.ndarray, w: np.ndarray,
+               free: np.ndarray, params: np.ndarray, damping_factor: float, max_secondary: float,
+               qdot: np.ndarray) -> float:  # pragma: no cover - compiled
     """Eq. 10 with the damped inverse of eq. 11; writes ``qdot`` (n,), returns ``lambda^2``.
 
     ``qdot = J^+ xdot + (J_c N)^+ (xdot_c - J_c J^+ xdot)`` with ``J`` restricted
@@ -234,19 +218,9 @@ def joint_rate(
 
 
 @njit(cache=True, nogil=True)
-def _limited_step(
-    jac: np.ndarray,
-    e: np.ndarray,
-    q: np.ndarray,
-    q_c: np.ndarray,
-    lower: np.ndarray,
-    upper: np.ndarray,
-    active: np.ndarray,
-    w: np.ndarray,
-    params: np.ndarray,
-    damping_factor: float,
-    step: np.ndarray,
-) -> None:  # pragma: no cover - compiled
+def _limited_step(jac: np.ndarray, e: np.ndarray, q: np.ndarray, q_c: np.ndarray, lower: np.ndarray, upper: np.ndarray,
+                  active: np.ndarray, w: np.ndarray, params: np.ndarray, damping_factor: float,
+                  step: np.ndarray) -> None:  # pragma: no cover - compiled
     """Step of eq. 10 that respects the joint limits; writes ``step`` (n,).
 
     A joint whose update would cross a limit is moved onto the limit and
@@ -262,10 +236,7 @@ def _limited_step(
     qdot = np.empty(n)
     max_step = params[P_MAX_STEP]
     for _ in range(n):
-        joint_rate(
-            jac, e_rest, q, q_c, active, w, free, params, damping_factor,
-            params[P_MAX_SECONDARY_STEP], qdot,
-        )
+        joint_rate(jac, e_rest, q, q_c, active, w, free, params, damping_factor, params[P_MAX_SECONDARY_STEP], qdot)
         peak = 0.0
         for c in range(n):
             if abs(qdot[c] + frozen_step[c]) > peak:
@@ -294,23 +265,10 @@ def _limited_step(
 
 
 @njit(cache=True, nogil=True)
-def ik_iteration(
-    jac: np.ndarray,
-    tool_pose: np.ndarray,
-    position_d: np.ndarray,
-    rotation_d: np.ndarray,
-    q: np.ndarray,
-    q_c: np.ndarray,
-    lower: np.ndarray,
-    upper: np.ndarray,
-    active: np.ndarray,
-    w: np.ndarray,
-    params: np.ndarray,
-    may_step: bool,
-    must_step: bool,
-    state: np.ndarray,
-    residuals: np.ndarray,
-) -> int:  # pragma: no cover - compiled
+def ik_iteration(jac: np.ndarray, tool_pose: np.ndarray, position_d: np.ndarray, rotation_d: np.ndarray, q: np.ndarray,
+                 q_c: np.ndarray, lower: np.ndarray, upper: np.ndarray, active: np.ndarray, w: np.ndarray,
+                 params: np.ndarray, may_step: bool, must_step: bool, state: np.ndarray,
+                 residuals: np.ndarray) -> int:  # pragma: no cover - compiled
     """One IK iteration at ``q``: eq. 12 error, then (maybe) one update of ``q``.
 
     ``tool_pose`` (4, 4) is the tool frame at ``q``.  Writes the position and
@@ -352,12 +310,7 @@ def ik_iteration(
     merit = err_p * err_p + err_o * err_o
     q_prev = state[S_Q : S_Q + n]
     step = state[S_Q + n : S_Q + 2 * n]
-    if (
-        not converged
-        and state[S_MERIT] >= 0.0
-        and merit > state[S_MERIT]
-        and state[S_HALVINGS] < MAX_HALVINGS
-    ):
+    if not converged and state[S_MERIT] >= 0.0 and merit > state[S_MERIT] and state[S_HALVINGS] < MAX_HALVINGS:
         state[S_HALVINGS] += 1.0
         for c in range(n):
             step[c] *= 0.5

@@ -141,10 +141,8 @@ class DampedLeastSquaresIK:
     damping_error_scale : float, default 0.01
         In IK iterations the damping is scaled by ``min(1, |e| / scale)``
         (``|e| = sqrt(|e_p|^2 + |e_o|^2)`` in m and rad, as in
-        Levenberg-Marquardt IK), so that it fades near the solution and
-        targets close to a singularity still converge; errors above
-        ``scale`` get the full damping.  :meth:`joint_velocity` always uses
-        the full damping.
+        Levenberg-Marquardt IK), so that targets close to a singularity still
+        converge; :meth:`joint_velocity` always uses the full damping.
     manipulability_threshold : float, optional
         ``w0``; defaults to 0.1 times the manipulability at ``rest_q``.
     rest_q : array_like, shape (n,), optional
@@ -217,11 +215,7 @@ class DampedLeastSquaresIK:
         if not (math.isfinite(secondary_gain) and 0.0 <= secondary_gain <= 1.0):
             raise ConfigError(f"secondary_gain must be in [0, 1]; found {secondary_gain!r}")
         limits = robot.joint_limits
-        rest = (
-            limits.middle.copy()
-            if rest_q is None
-            else robot.check_q(rest_q, within_limits=True, what="rest_q")
-        )
+        rest = limits.middle.copy() if rest_q is None else robot.check_q(rest_q, within_limits=True, what="rest_q")
         weights = _secondary_weights(secondary_weights, limits.range, n)
         w0 = _manipulability_threshold(manipulability_threshold, robot, rest)
 
@@ -273,14 +267,8 @@ class DampedLeastSquaresIK:
         params[_kernel.P_DAMPING_ERROR_SCALE] = self.damping_error_scale
         return params
 
-    # ------------------------------------------------------------------ public, checked
-    def solve(
-        self,
-        position_m: ArrayLike,
-        rotation: ArrayLike,
-        q0: ArrayLike,
-        q_secondary: ArrayLike | None = None,
-    ) -> IKResult:
+    def solve(self, position_m: ArrayLike, rotation: ArrayLike, q0: ArrayLike,
+              q_secondary: ArrayLike | None = None) -> IKResult:
         """Joint angles that put the tool frame at a desired pose.
 
         Parameters
@@ -304,34 +292,21 @@ class DampedLeastSquaresIK:
         ConfigError
             On malformed input (never on non-convergence).
         """
-        position_m, rotation, q0, q_secondary = self.check_inputs(
-            position_m, rotation, q0, q_secondary
-        )
+        position_m, rotation, q0, q_secondary = self.check_inputs(position_m, rotation, q0, q_secondary)
         return self.solve_unchecked(position_m, rotation, q0, q_secondary)
 
-    def check_inputs(
-        self,
-        position_m: ArrayLike,
-        rotation: ArrayLike,
-        q0: ArrayLike,
-        q_secondary: ArrayLike | None = None,
-    ) -> tuple[NDArray, NDArray, NDArray, NDArray]:
+    def check_inputs(self, position_m: ArrayLike, rotation: ArrayLike, q0: ArrayLike,
+                     q_secondary: ArrayLike | None = None) -> tuple[NDArray, NDArray, NDArray, NDArray]:
         """Validated float64 copies of :meth:`solve`'s arguments (for :meth:`solve_unchecked`)."""
         p = np.array(position_m, dtype=float)
         if p.shape != (3,) or not np.all(np.isfinite(p)):
             raise ConfigError(f"position_m must be 3 finite numbers (metres); found {position_m!r}")
         r = check_rotation(rotation, "rotation")
         q = self.robot.check_q(q0, what="q0")
-        qc = (
-            self.rest_q.copy()
-            if q_secondary is None
-            else self.robot.check_q(q_secondary, what="q_secondary")
-        )
+        qc = self.rest_q.copy() if q_secondary is None else self.robot.check_q(q_secondary, what="q_secondary")
         return p, r, q, qc
 
-    def joint_velocity(
-        self, q: ArrayLike, twist: ArrayLike, q_secondary: ArrayLike | None = None
-    ) -> NDArray:
+    def joint_velocity(self, q: ArrayLike, twist: ArrayLike, q_secondary: ArrayLike | None = None) -> NDArray:
         """Joint velocity of eq. 10 for a desired tool twist (one resolved-rate step).
 
         Parameters
@@ -354,26 +329,11 @@ class DampedLeastSquaresIK:
         xdot = np.array(twist, dtype=float)
         if xdot.shape != (6,) or not np.all(np.isfinite(xdot)):
             raise ConfigError(f"twist must be 6 finite numbers; found {twist!r}")
-        qc = (
-            self.rest_q
-            if q_secondary is None
-            else self.robot.check_q(q_secondary, what="q_secondary")
-        )
+        qc = self.rest_q if q_secondary is None else self.robot.check_q(q_secondary, what="q_secondary")
         jac = self.robot.jacobian(q)
         qdot = np.empty(self.robot.n_joints)
-        _kernel.joint_rate(
-            jac,
-            xdot,
-            q,
-            qc,
-            self._active,
-            self._w_active,
-            np.ones(self.robot.n_joints),
-            self._params,
-            1.0,
-            math.inf,
-            qdot,
-        )
+        _kernel.joint_rate(jac, xdot, q, qc, self._active, self._w_active, np.ones(self.robot.n_joints), self._params,
+                           1.0, math.inf, qdot)
         return qdot
 
     def damping(self, q: ArrayLike) -> float:
@@ -385,10 +345,7 @@ class DampedLeastSquaresIK:
         jac = self.robot.jacobian(q)
         return math.sqrt(_kernel.damping2(jac, self._params))
 
-    # ------------------------------------------------------------------ hot path
-    def solve_unchecked(
-        self, position_m: NDArray, rotation: NDArray, q0: NDArray, q_secondary: NDArray
-    ) -> IKResult:
+    def solve_unchecked(self, position_m: NDArray, rotation: NDArray, q0: NDArray, q_secondary: NDArray) -> IKResult:
         """:meth:`solve` without input validation, for the 1 kHz loop.
 
         All arguments must be C-contiguous float64 arrays of the right shapes
@@ -413,26 +370,9 @@ class DampedLeastSquaresIK:
         iterations = 0
         while True:
             jac = _compute_frame_jacobian(model, data, q, fid, lwa)
-            code = ik_iteration(
-                jac,
-                data.oMf[fid].homogeneous,
-                position_m,
-                rotation,
-                q,
-                q_secondary,
-                lower,
-                upper,
-                active,
-                w,
-                params,
-                iterations < max_it,
-                iterations < min_it,
-                state,
-                residuals,
-            )
+            code = ik_iteration(jac, data.oMf[fid].homogeneous, position_m, rotation, q, q_secondary, lower, upper,
+                                active, w, params, iterations < max_it, iterations < min_it, state, residuals)
             if code != _kernel.STEPPED:
                 break
             iterations += 1
-        return IKResult(
-            q, code == _kernel.CONVERGED, iterations, float(residuals[0]), float(residuals[1])
-        )
+        return IKResult(q, code == _kernel.CONVERGED, iterations, float(residuals[0]), float(residuals[1]))

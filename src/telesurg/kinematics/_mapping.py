@@ -181,31 +181,21 @@ class MasterSlaveMapping:
         object.__setattr__(self, "motion_scale", scale)
         object.__setattr__(self, "port_in_slave_base", port)
         object.__setattr__(self, "master2port", m2p)
-        object.__setattr__(
-            self, "master_reference_m", _array(self.master_reference_m, (3,), "master_reference_m")
-        )
-        object.__setattr__(
-            self,
-            "reference_tip_in_port_m",
-            _array(self.reference_tip_in_port_m, (3,), "reference_tip_in_port_m"),
-        )
+        object.__setattr__(self, "master_reference_m", _array(self.master_reference_m, (3,), "master_reference_m"))
+        object.__setattr__(self, "reference_tip_in_port_m",
+                           _array(self.reference_tip_in_port_m, (3,), "reference_tip_in_port_m"))
 
     @property
     def master2slave(self) -> NDArray:
         """Rotation taking master-base coordinates to slave-base coordinates (3, 3)."""
         return self.port_in_slave_base[:3, :3] @ self.master2port
 
-    # ------------------------------------------------------------------ master -> slave
     def tip_in_port_from_master(self, position_m: NDArray) -> NDArray:
         """Trocar-tip target in the port frame (3,) from the master gimbal centre (3,), metres."""
-        return (
-            self.motion_scale * (self.master2port @ (position_m - self.master_reference_m))
-            + self.reference_tip_in_port_m
-        )
+        offset = self.master2port @ (position_m - self.master_reference_m)
+        return self.motion_scale * offset + self.reference_tip_in_port_m
 
-    def tool_in_port_from_master(
-        self, position_m: NDArray, rotation: NDArray
-    ) -> tuple[NDArray, NDArray]:
+    def tool_in_port_from_master(self, position_m: NDArray, rotation: NDArray) -> tuple[NDArray, NDArray]:
         """Slave tool target (position (3,), rotation (3, 3)) in the port frame.
 
         ``position_m`` and ``rotation`` are the master's stylus pose in its
@@ -213,9 +203,7 @@ class MasterSlaveMapping:
         """
         return self.tip_in_port_from_master(position_m), self.master2port @ rotation
 
-    def tool_in_slave_base_from_master(
-        self, position_m: NDArray, rotation: NDArray
-    ) -> tuple[NDArray, NDArray]:
+    def tool_in_slave_base_from_master(self, position_m: NDArray, rotation: NDArray) -> tuple[NDArray, NDArray]:
         """Slave tool target (position (3,), rotation (3, 3)) in the slave base frame."""
         tip_in_port, rot_in_port = self.tool_in_port_from_master(position_m, rotation)
         port_r = self.port_in_slave_base[:3, :3]
@@ -231,16 +219,10 @@ class MasterSlaveMapping:
         target[list(_SLAVE_WRIST)] = np.asarray(q_master)[list(_MASTER_WRIST)]
         return target
 
-    # ------------------------------------------------------------------ slave -> port / master
-    def tool_in_port_from_slave(
-        self, position_m: NDArray, rotation: NDArray
-    ) -> tuple[NDArray, NDArray]:
+    def tool_in_port_from_slave(self, position_m: NDArray, rotation: NDArray) -> tuple[NDArray, NDArray]:
         """Slave tool pose (base frame) expressed in the port frame (position (3,), rotation)."""
         port_r = self.port_in_slave_base[:3, :3]
-        return (
-            port_r.T @ (position_m - self.port_in_slave_base[:3, 3]),
-            port_r.T @ rotation,
-        )
+        return port_r.T @ (position_m - self.port_in_slave_base[:3, 3]), port_r.T @ rotation
 
     def vector_in_master_from_port(self, vector: NDArray) -> NDArray:
         """A free vector (force, torque, velocity; (3,)) from port to master-base coordinates.

@@ -63,21 +63,18 @@ MASTER_GIMBAL_BASE_FRAME = "gimbal_base"
 """Gimbal base frame (fixed to link 2 at the gimbal centre)."""
 
 
-
 @dataclass(frozen=True)
 class HapticDeviceLimits:
     """Output limits of a haptic master.
 
     Attributes
     ----------
-    peak_force_N : float
-        Maximum force the device can render briefly, newtons.
-    continuous_force_N : float
-        Force the device can render continuously (thermal limit), newtons.
+    peak_force_N, continuous_force_N : float
+        Force the device can render briefly, and continuously (thermal limit).
     peak_torque_Nm : float
-        Maximum torque of the gimbal actuators, newton-metres.
+        Maximum torque of the gimbal actuators.
     rate_Hz : float
-        Servo rate of the device loop, hertz.
+        Servo rate of the device loop.
     """
 
     peak_force_N: float
@@ -86,9 +83,7 @@ class HapticDeviceLimits:
     rate_Hz: float
 
 
-PHANTOM_PREMIUM_1_5 = HapticDeviceLimits(
-    peak_force_N=8.5, continuous_force_N=1.4, peak_torque_Nm=0.188, rate_Hz=1000.0
-)
+PHANTOM_PREMIUM_1_5 = HapticDeviceLimits(peak_force_N=8.5, continuous_force_N=1.4, peak_torque_Nm=0.188, rate_Hz=1000.0)
 """Limits of the PHANToM Premium 1.5 6-DOF (8.5 N peak, ~1.4 N continuous,
 0.188 N m peak torque, 1 kHz servo loop)."""
 

@@ -118,8 +118,6 @@ def rotation_angle(rotation_a: ArrayLike, rotation_b: ArrayLike) -> float:
     ra = np.asarray(rotation_a, dtype=float)
     rb = np.asarray(rotation_b, dtype=float)
     rel = rb @ ra.T
-    sin_vec = 0.5 * np.array(
-        [rel[2, 1] - rel[1, 2], rel[0, 2] - rel[2, 0], rel[1, 0] - rel[0, 1]]
-    )
+    sin_vec = 0.5 * np.array([rel[2, 1] - rel[1, 2], rel[0, 2] - rel[2, 0], rel[1, 0] - rel[0, 1]])
     cos_angle = 0.5 * (float(np.trace(rel)) - 1.0)
     return float(math.atan2(float(np.linalg.norm(sin_vec)), cos_angle))

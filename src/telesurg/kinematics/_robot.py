@@ -38,9 +38,7 @@ def urdf_xml(filename: str) -> str:
     """
     resource = resources.files(_URDF_PACKAGE).joinpath(filename)
     if not resource.is_file():
-        shipped = sorted(
-            p.name for p in resources.files(_URDF_PACKAGE).iterdir() if p.name.endswith(".urdf")
-        )
+        shipped = sorted(p.name for p in resources.files(_URDF_PACKAGE).iterdir() if p.name.endswith(".urdf"))
         raise ConfigError(f"no URDF named {filename!r} in {_URDF_PACKAGE}; shipped: {shipped}")
     return resource.read_text(encoding="utf-8")
 
@@ -80,10 +78,9 @@ class RobotModel:
     model : pinocchio.Model
         A model whose joints are all 1-DOF revolute joints (``nq == nv``).
     tool_frame : str
-        Name of the frame (URDF link) that :meth:`fk` and :meth:`jacobian`
-        refer to.
+        The frame (URDF link) that :meth:`fk` and :meth:`jacobian` refer to.
     name : str, optional
-        Human-readable name (defaults to the URDF robot name).
+        Defaults to the URDF robot name.
 
     Notes
     -----
@@ -96,10 +93,8 @@ class RobotModel:
 
     def __init__(self, model: pin.Model, tool_frame: str, name: str | None = None) -> None:
         if model.nq != model.nv:
-            raise ConfigError(
-                f"only revolute/prismatic chains are supported (nq == nv); found nq={model.nq}, "
-                f"nv={model.nv}"
-            )
+            raise ConfigError(f"only revolute/prismatic chains are supported (nq == nv); found nq={model.nq}, "
+                              f"nv={model.nv}")
         if not model.existFrame(tool_frame):
             frames = [f.name for f in model.frames]
             raise ConfigError(f"tool frame {tool_frame!r} not in the model; frames: {frames}")
@@ -130,7 +125,6 @@ class RobotModel:
         """An independent model (own ``Data`` buffer), e.g. for another thread."""
         return RobotModel(self._model.copy(), self._tool_frame, self.name)
 
-    # ------------------------------------------------------------------ properties
     @property
     def pinocchio_model(self) -> pin.Model:
         """The underlying ``pinocchio.Model`` (do not modify)."""
@@ -161,7 +155,6 @@ class RobotModel:
         """Names of all frames (links, joints) of the model."""
         return tuple(f.name for f in self._model.frames)
 
-    # ------------------------------------------------------------------ validation
     def check_q(self, q: ArrayLike, *, within_limits: bool = False, what: str = "q") -> NDArray:
         """Validated copy of a joint vector: float64, shape ``(n,)``, finite.
 
@@ -171,7 +164,7 @@ class RobotModel:
             Joint angles in radians.
         within_limits : bool, default False
             Also require ``q`` to lie within :attr:`joint_limits`.
-        what : str
+        what : str, default "q"
             Name used in error messages.
 
         Raises
@@ -181,19 +174,13 @@ class RobotModel:
         """
         arr = np.array(q, dtype=float)
         if arr.shape != (self.n_joints,):
-            raise ConfigError(
-                f"{self.name}: {what} must have shape ({self.n_joints},); found {arr.shape}"
-            )
+            raise ConfigError(f"{self.name}: {what} must have shape ({self.n_joints},); found {arr.shape}")
         if not np.all(np.isfinite(arr)):
             raise ConfigError(f"{self.name}: {what} must be finite; found {arr.tolist()}")
         if within_limits and not self._limits.contains(arr, tol=1e-12):
-            bad = [
-                f"{n}={v:.4f} not in [{lo:.4f}, {hi:.4f}]"
-                for n, v, lo, hi in zip(
-                    self.joint_names, arr, self._limits.lower, self._limits.upper, strict=True
-                )
-                if not lo - 1e-12 <= v <= hi + 1e-12
-            ]
+            bad = [f"{n}={v:.4f} not in [{lo:.4f}, {hi:.4f}]"
+                   for n, v, lo, hi in zip(self.joint_names, arr, self._limits.lower, self._limits.upper, strict=True)
+                   if not lo - 1e-12 <= v <= hi + 1e-12]
             raise ConfigError(f"{self.name}: {what} outside the joint limits: {', '.join(bad)}")
         return arr
 
@@ -204,7 +191,6 @@ class RobotModel:
             raise ConfigError(f"{self.name}: no frame {frame!r}; frames: {list(self.frame_names)}")
         return int(self._model.getFrameId(frame))
 
-    # ------------------------------------------------------------------ kinematics
     def fk(self, q: ArrayLike, frame: str | None = None) -> tuple[NDArray, NDArray]:
         """Forward kinematics: pose of ``frame`` (default: the tool) in the base frame.
 
@@ -234,11 +220,7 @@ class RobotModel:
         return pose_from_position_rotation(position_m, rotation)
 
     def jacobian(self, q: ArrayLike, frame: str | None = None) -> NDArray:
-        """Frame Jacobian ``(6, n)`` in ``LOCAL_WORLD_ALIGNED`` (see class notes).
-
-        ``J[:3] @ qdot`` is the velocity of the frame origin in m/s and
-        ``J[3:] @ qdot`` its angular velocity in rad/s, both in base coordinates.
-        """
+        """Frame Jacobian ``(6, n)`` in ``LOCAL_WORLD_ALIGNED`` (see the class notes)."""
         q = self.check_q(q)
         fid = self._frame_id(frame)
         return pin.computeFrameJacobian(self._model, self._data, q, fid, self._lwa)
