@@ -22,11 +22,10 @@ What this observer cannot see is the work a force held over a sample
 (zero-order hold) does while the hand accelerates within the sample
 (``~|F|^2 T^2 / 2m`` per step against a hand of mass ``m``; the reason a
 sampled virtual spring ``K`` needs physical damping ``b > K T / 2``, Colgate &
-Schenkel 1997, which the assistance law carries).  Behind a delay the
-forces are large for the motion and this adds up: against a 20 ms delayed
-wall the hand leaves 4-8 % faster than it came with ``E`` alone.  So the
-observer also integrates the exact work through the port from the
-measured displacements,
+Schenkel 1997).  Behind a delay the forces are large for the motion and this
+adds up (against a 20 ms delayed wall, a hand leaves 4-8 % faster than it
+came with ``E`` alone), so the observer also integrates the exact work
+through the port from the measured displacements,
 
     W(n) = W(n-1) - F(n-1) . (x(n) - x(n-1)),
 
@@ -70,27 +69,14 @@ N_STATE = 11
 
 
 @njit(cache=True, nogil=True)
-def passivity_step(
-    force: np.ndarray,
-    offset: int,
-    velocity: np.ndarray,
-    voffset: int,
-    vscale: float,
-    position: np.ndarray,
-    poffset: int,
-    pscale: float,
-    state: np.ndarray,
-    soffset: int,
-    dt: float,
-    enabled: bool,
-) -> bool:  # pragma: no cover - compiled
-    """One PO/PC step on ``force[offset:offset+3]`` (in place).
+def passivity_step(force: np.ndarray, offset: int, velocity: np.ndarray, voffset: int, vscale: float,
+                   position: np.ndarray, poffset: int, pscale: float, state: np.ndarray, soffset: int, dt: float,
+                   enabled: bool) -> bool:  # pragma: no cover - compiled
+    """One PO/PC step on ``force[offset:offset+3]`` (in place); True if the controller modified it.
 
-    The hand's velocity is ``vscale * velocity[voffset:voffset+3]`` and its
-    position ``pscale * position[poffset:poffset+3]`` (the scales convert to
-    SI, e.g. 1e-3 for mm).  ``state[soffset:soffset+N_STATE]`` is the
-    observer's memory.  With ``enabled`` False only the observer runs.
-    Returns True if the controller modified the force.
+    The hand's velocity is ``vscale * velocity[voffset:voffset+3]`` and its position
+    ``pscale * position[poffset:poffset+3]`` (the scales convert to SI); ``state[soffset:soffset+N_STATE]``
+    is the observer's memory.  With ``enabled`` False only the observer runs.
     """
     s = soffset
     px = pscale * position[poffset]
@@ -151,15 +137,8 @@ def passivity_step(
 
 
 @njit(cache=True, nogil=True)
-def passivity_ports(
-    force: np.ndarray,
-    inputs: np.ndarray,
-    layout: np.ndarray,
-    scales: np.ndarray,
-    state: np.ndarray,
-    dt: float,
-    enabled: bool,
-) -> int:  # pragma: no cover - compiled
+def passivity_ports(force: np.ndarray, inputs: np.ndarray, layout: np.ndarray, scales: np.ndarray, state: np.ndarray,
+                    dt: float, enabled: bool) -> int:  # pragma: no cover - compiled
     """:func:`passivity_step` for several ports in one call.
 
     Port ``i``: force at ``force[layout[i, 0]:+3]``, velocity at

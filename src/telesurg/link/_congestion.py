@@ -221,22 +221,7 @@ class _MeteredRate:
         """Apply the control law at the close of a feedback interval."""
 
     def due(self, now_ns: int) -> bool:
-        """Whether this tick may send; call once per tick.
-
-        Also applies the feedback timeout (module docstring): the rate halves
-        when the peer has shown no progress for ``max(feedback_timeout_s,
-        3 * srtt)``.
-
-        Parameters
-        ----------
-        now_ns : int
-            Time of the tick, ns (monotonic).
-
-        Returns
-        -------
-        bool
-            True if a packet should be sent at this tick.
-        """
+        """Whether this tick (``now_ns``, monotonic) may send; call once per tick.  Applies the feedback timeout."""
         deadline = self._deadline_ns
         if deadline is None:
             self._deadline_ns = now_ns + self._timeout()

@@ -137,7 +137,6 @@ class SessionCipher:
     peer : tuple
         The peer's socket address; data from any other address is dropped.
     window : int, default 1024
-        Anti-replay window (sequence numbers).
     """
 
     __slots__ = ("session_id", "peer", "seq", "window", "_send", "_recv", "_send_dir", "_recv_dir")
@@ -209,7 +208,6 @@ class Initiator:
     psk : bytes
         The 32-byte pre-shared key.
     entropy : callable, default :func:`secrets.token_bytes`
-        Source of nonces and ephemeral keys.
     """
 
     def __init__(self, psk: bytes, *, entropy: Entropy = secrets.token_bytes) -> None:
@@ -262,9 +260,7 @@ class Responder:
     Parameters
     ----------
     psk : bytes
-        The 32-byte pre-shared key.
     entropy : callable, default :func:`secrets.token_bytes`
-        Source of nonces, ephemeral keys and session ids.
     max_per_s : float, default 20
         Handshakes answered per second at most (a token bucket of the same
         depth); more are dropped as ``RATE``.

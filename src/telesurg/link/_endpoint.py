@@ -1,16 +1,13 @@
 """``Endpoint``: one end of the link (bind, handshake, send, drain, statistics).
 
 Non-blocking throughout, so a 1 kHz loop calls :meth:`Endpoint.poll` and
-:meth:`Endpoint.send` once per tick and never waits: the handshake advances
-inside :meth:`~Endpoint.poll` (the master re-sends a fresh ``HELLO`` every
-``handshake_retry_s`` until a ``WELCOME`` authenticates).  Every datagram that
-is not accepted is counted by its :class:`~telesurg.link.Drop` reason and
-never acted on; nothing a peer sends can raise out of :meth:`~Endpoint.poll`.
-
-The socket and the clock are injected (any object with ``sendto``,
-``recvfrom`` raising :class:`BlockingIOError` when empty, and ``close``; any
-:class:`~telesurg._clock.Clock`), so the logic is tested on a simulated
-clock and an in-memory socket.
+:meth:`Endpoint.send` once per tick and never waits; the handshake advances
+inside :meth:`~Endpoint.poll`.  Every datagram that is not accepted is counted
+by its :class:`~telesurg.link.Drop` reason and never acted on; nothing a peer
+sends can raise out of :meth:`~Endpoint.poll`.  The socket (``sendto``,
+``recvfrom`` raising :class:`BlockingIOError` when empty, ``close``) and the
+clock are injected, so the logic is tested on a simulated clock and an
+in-memory socket.
 """
 
 from __future__ import annotations
@@ -103,7 +100,7 @@ class Endpoint:
         Paces :meth:`send` (``paced=True``); ``None`` sends every call.
     entropy : callable, default :func:`secrets.token_bytes`
     handshake_retry_s : float, default 0.1
-        The master's ``HELLO`` retry interval.
+        The master re-sends a fresh ``HELLO`` this often until a ``WELCOME`` authenticates.
     session_timeout_s : float, default 1.0
         The master starts a new handshake when nothing has authenticated
         from the slave for this long (a restarted slave); its current
@@ -111,7 +108,6 @@ class Endpoint:
     handshakes_per_s : float, default 20
         The slave's handshake rate limit.
     window : int, default 1024
-        Anti-replay window.
     accept_stale : bool, default False
         Deliver authentic packets older than one already accepted (flagged
         ``stale``); by default they are dropped as ``STALE``: a held-back
@@ -178,7 +174,6 @@ class Endpoint:
         self._rtt_ns: deque[int] = deque(maxlen=rtt_samples)
         self.last_drop: PacketRejected | None = None
 
-    # ------------------------------------------------------------ factories
     @classmethod
     def open(cls, bind: tuple[str, int] = ("127.0.0.1", 0), **kwargs: Any) -> Endpoint:
         """Bind a non-blocking UDP socket to ``bind`` and make an endpoint on it."""
@@ -223,7 +218,6 @@ class Endpoint:
     def __exit__(self, *exc: object) -> None:
         self.close()
 
-    # ------------------------------------------------------------ receiving
     def _reset_peer_state(self) -> None:
         self._peer_send_ns = 0
         self._peer_recv_ns: int | None = None
@@ -331,7 +325,6 @@ class Endpoint:
         self._reset_peer_state()
         self._accepted[int(MsgType.WELCOME)] += 1
 
-    # -------------------------------------------------------------- sending
     def _transmit(self, datagram: bytes, mtype: int, addr: Any = None) -> bool:
         try:
             self.sock.sendto(datagram, self.peer if addr is None else addr)
@@ -385,7 +378,6 @@ class Endpoint:
         addr = self.peer if self.role == "master" else session.peer
         return self._transmit(datagram, mtype, addr)
 
-    # ----------------------------------------------------------- statistics
     def rtt_percentiles_ms(self) -> dict[str, float | None]:
         """RTT p50/p99 (ms) over the samples kept; None without samples."""
         if not self._rtt_ns:

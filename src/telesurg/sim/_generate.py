@@ -115,13 +115,8 @@ def _resolve_operator(operator: object, rng: np.random.Generator) -> OperatorPar
     raise ConfigError(f"operator must be 'expert', 'novice' or an OperatorParams, found {operator!r}")
 
 
-def _run(
-    tissue_params: TissueParams,
-    op_params: OperatorParams,
-    rng: np.random.Generator,
-    rate_hz: float,
-    max_duration_s: float,
-) -> InsertionTruth:
+def _run(tissue_params: TissueParams, op_params: OperatorParams, rng: np.random.Generator, rate_hz: float,
+         max_duration_s: float) -> InsertionTruth:
     """Closed loop operator-tool-wall, noise-free; the hot loop of the module."""
     n_sub = max(1, math.ceil(_PHYSICS_RATE_HZ / rate_hz - 1e-9))
     h = 1.0 / (rate_hz * n_sub)

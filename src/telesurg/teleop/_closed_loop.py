@@ -427,15 +427,8 @@ class ClosedLoop:
         wall = LayeredTissue(tissue)
         return self._loop(op, wall, mode, h0, n_max, step_times_ns)
 
-    def _loop(
-        self,
-        op: Teleoperator,
-        wall: LayeredTissue,
-        mode: FeedbackMode,
-        h0: NDArray[np.float64],
-        n_max: int,
-        step_times_ns: list[int] | None,
-    ) -> TrialResult:
+    def _loop(self, op: Teleoperator, wall: LayeredTissue, mode: FeedbackMode, h0: NDArray[np.float64], n_max: int,
+              step_times_ns: list[int] | None) -> TrialResult:
         """Engage both ends, then tick master, channel, slave at 1 kHz; locals only in the hot path."""
         from telesurg import haptics as h
 
@@ -505,17 +498,9 @@ class ClosedLoop:
         return self._result(data, wall, op, renderer, mode, (n_assist, n_sat, n_pc, n_reach, n_ik), n_ticks,
                             t_through)
 
-    def _result(
-        self,
-        data: NDArray[np.float64],
-        wall: LayeredTissue,
-        op: Teleoperator,
-        renderer: HapticRenderer,
-        mode: FeedbackMode,
-        counts: tuple[int, int, int, int, int],
-        n_ticks: int,
-        t_through: float,
-    ) -> TrialResult:
+    def _result(self, data: NDArray[np.float64], wall: LayeredTissue, op: Teleoperator, renderer: HapticRenderer,
+                mode: FeedbackMode, counts: tuple[int, int, int, int, int], n_ticks: int,
+                t_through: float) -> TrialResult:
         n_assist, n_sat, n_pc, n_reach, n_ik = counts
         tip = data[:, _COL["tip_x_mm"] : _COL["tip_z_mm"] + 1]
         force = data[:, _COL["fx_N"] : _COL["fz_N"] + 1]

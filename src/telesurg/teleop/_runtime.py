@@ -3,18 +3,12 @@
 Each tick, in order: wait for the slot (:class:`~telesurg.teleop.Scheduler`),
 read every pending datagram (:meth:`~telesurg.link.Endpoint.poll`), take the
 newest fresh message of the kind this end consumes (``COMMAND`` at the slave,
-``STATE`` at the master; ``None`` when nothing arrived — the station's
-predictor fills it), run the station's tick, optionally inject a value error
-into what it sends (the paper's "error": a glitching sensor, an erroneous
-command — the link now drops wire corruption, so value errors are made at the
-source with Experiment 1's corruption model), and send it, paced by the rate
-controller.
-
-``ESTOP`` from the peer is handed to the station (its supervisor latches a
-fault); ``BYE`` ends the run.  Stage costs (poll, station, send) are timed
-per tick for the benchmarks.
-
-The clock, the sleep, the endpoint and the station are injected, so the loop's
+``STATE`` at the master; ``None`` when nothing arrived), run the station's
+tick, optionally inject a value error into what it sends
+(:class:`ValueErrorInjector`), and send it, paced by the rate controller.
+``ESTOP`` from the peer is handed to the station; ``BYE`` ends the run.
+Stage costs (poll, station, send) are timed per tick for the benchmarks.  The
+clock, the sleep, the endpoint and the station are injected, so the loop's
 logic runs in tests on a simulated clock and an in-memory network.
 """
 
@@ -61,7 +55,8 @@ _CORRUPT_FIELDS = {int(MsgType.COMMAND): (0, 3), int(MsgType.STATE): (0, 3)}
 
 
 class ValueErrorInjector:
-    """Experiment 1's corruption model applied to outgoing values at the source.
+    """Experiment 1's corruption model applied to outgoing values at the source (the paper's "error": a
+    glitching sensor, an erroneous command; the link drops wire corruption, so these are made before sealing).
 
     Parameters
     ----------
@@ -71,7 +66,6 @@ class ValueErrorInjector:
         ``bitflip`` flips one bit of the float32 value; ``noise`` adds a gross
         error (:class:`~telesurg.channel.Corruption`).
     rng : numpy.random.Generator
-        Source of the draws.
 
     Notes
     -----
@@ -158,9 +152,8 @@ class Runtime:
     ----------
     endpoint : Endpoint
     station : LinkedStation
-    config : RuntimeConfig
+    config : RuntimeConfig, default RuntimeConfig()
     injector : ValueErrorInjector, optional
-        Value errors injected into what this end sends.
     scheduler : Scheduler, optional
         Default: a wall-clock scheduler from ``config``; tests pass one on a simulated clock.
     on_tick : callable, optional

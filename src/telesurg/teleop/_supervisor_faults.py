@@ -70,15 +70,8 @@ class LatchedFaults:
 
         def _go(self, t_ns: int, to: SafetyState, reason: str, detail: str = "") -> Transition: ...
 
-    def _detail(
-        self,
-        stop_cause: str | None,
-        too_deep: bool,
-        tip_mm: np.ndarray,
-        depth_mm: float,
-        force_N: np.ndarray,
-        joints_ok: bool,
-    ) -> str:
+    def _detail(self, stop_cause: str | None, too_deep: bool, tip_mm: np.ndarray, depth_mm: float, force_N: np.ndarray,
+                joints_ok: bool) -> str:
         p = self.params
         parts = []
         if stop_cause == "estop":
