@@ -121,8 +121,7 @@ class PEDAssistance:
     ----------
     model : ExpertModel
         Fitted expert model (force, torque and deviation given depth).
-    params : AssistanceParams, optional
-        Defaults to ``AssistanceParams()``.
+    params : AssistanceParams, default AssistanceParams()
 
     Notes
     -----

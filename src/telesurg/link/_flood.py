@@ -1,9 +1,8 @@
 """``flood``: bounded UDP background traffic to a loopback address, for congestion tests.
 
-It only ever sends to this machine: a target outside the loopback range
-(127.0.0.0/8 or ::1) is refused before any socket exists, and a host name is
-accepted only if every address it resolves to is loopback.  It stops by itself
-after at most an hour, at no more than 200,000 datagrams per second.
+It only ever sends to this machine (a target outside 127.0.0.0/8 and ::1 is
+refused before any socket exists), for at most an hour, at no more than
+200,000 datagrams per second.
 """
 
 from __future__ import annotations
@@ -61,11 +60,9 @@ def flood(
         Total time, seconds, in (0, 3600].
     on_s, off_s : float, optional
         On/off pattern, seconds (> 0 each); give both or neither.
-    clock : Clock, optional
-        Time source (default monotonic).
-    sleep : callable, optional
-        ``sleep(seconds)`` (default :func:`time.sleep`); inject with ``clock``
-        to run on simulated time.
+    clock : Clock, default MonotonicClock()
+    sleep : callable, default :func:`time.sleep`
+        Inject with ``clock`` to run on simulated time.
 
     Returns
     -------

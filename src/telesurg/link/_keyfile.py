@@ -1,10 +1,4 @@
-"""The pre-shared key file: 32 random bytes, hex, mode 0600.
-
-Format: one line ``telesurg-psk-1 <64 hex digits>``.  ``telesurg keygen``
-writes it (atomically, never readable by anyone but the owner); loading
-refuses a file that group or others can read or write, a symlink to one, or
-anything that is not a regular file of the expected form.
-"""
+"""The pre-shared key file: one line ``telesurg-psk-1 <64 hex digits>`` (32 random bytes), mode 0600."""
 
 from __future__ import annotations
 
@@ -30,12 +24,11 @@ def generate_keyfile(
     force: bool = False,
     entropy: Callable[[int], bytes] = secrets.token_bytes,
 ) -> Path:
-    """Write a new pre-shared key to ``path`` with mode 0600.
+    """Write a new pre-shared key to ``path`` with mode 0600, atomically.
 
     Parameters
     ----------
     path : path-like
-        The key file.
     force : bool, default False
         Replace an existing key file (only a regular file is ever replaced).
     entropy : callable, default :func:`secrets.token_bytes`

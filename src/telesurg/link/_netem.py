@@ -172,7 +172,6 @@ class NetemConfig:
         queue_bytes : int, default 65536
             Bottleneck queue, bytes (>= 1).
         seed : int, default 0
-            Seed (>= 0).
         bottleneck_on : tuple of str, default both directions
             Directions with a bottleneck.
 

@@ -43,12 +43,8 @@ def sensor_readings(
 
     Parameters
     ----------
-    position_mm : ndarray, shape (n, 3)
-        True tool-tip position, mm.
-    force_N : ndarray, shape (n, 3)
-        True force, N.
-    torque_Nm : ndarray, shape (n, 3)
-        True torque, N m.
+    position_mm, force_N, torque_Nm : ndarray, shape (n, 3)
+        True tool-tip position, force and torque.
     rng : numpy.random.Generator
         Source of the noise (owned by the caller); drawn in the order force,
         torque, position.

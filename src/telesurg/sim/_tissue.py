@@ -75,7 +75,6 @@ class PunctureEvent:
     layer : int
         Index of the ruptured layer (0 is the skin).
     layer_name : str
-        Its name.
     depth_mm : float
         Tool-tip ``z`` at rupture, mm (depth below the skin at rest, which is
         also the depth from the true skin contact).
@@ -99,7 +98,7 @@ class LayeredTissue:
     Parameters
     ----------
     params : TissueParams
-        The patient (validated here, once).
+        Validated here, once.
 
     Raises
     ------

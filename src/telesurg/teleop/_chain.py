@@ -1,12 +1,10 @@
 """Compiled kernels of the stations' 1 kHz chain (numba; imported on first use).
 
-Every kernel is a few dozen flops on small arrays; numba removes the Python
-overhead (numpy on 3x3 arrays costs microseconds a call).  They call only
-kernels of this module: numba's on-disk cache does not notice edits to a
-kernel of another module that a cached kernel calls.  So the PHANToM's joints
-are not computed here: the stations call
-:func:`telesurg.kinematics.master_q_from_stylus_pose_into` (the one
-compiled form of the master's inverse kinematics) next to these kernels.
+Every kernel is a few dozen flops on small arrays, where numpy's per-call
+overhead would dominate.  They call only kernels of this module (numba's
+on-disk cache does not notice edits to another module a cached kernel calls),
+so the stations call :func:`telesurg.kinematics.master_q_from_stylus_pose_into`
+for the PHANToM's joints next to these kernels.
 
 Frames and units (see :class:`telesurg.kinematics.MasterSlaveMapping`):
 ``m2p`` (3, 3) takes master-base axes to port axes; ``m_ref`` (3,) is the
@@ -153,13 +151,11 @@ def _rot_from_quat(w: float, x: float, y: float, z: float, r: np.ndarray) -> Non
 def command_from_stylus(pose: np.ndarray, geo: np.ndarray, out: np.ndarray) -> None:  # pragma: no cover - compiled
     """The master's half of the chain: stylus pose and master joints -> mapped tool-tip command.
 
-    ``pose`` (4, 4): the stylus in the master base, mm; ``out[8:14]`` must
-    hold its master joints ``q_m``
-    (:func:`~telesurg.kinematics.master_q_from_stylus_pose_into`).  Writes
-    ``out[0:8]``, the wire's ``COMMAND`` floats: tool-tip position in the port
-    frame, mm (``ms m2p (p - m_ref) + ref_tip``, section 2.5), orientation
-    ``m2p R`` as a unit quaternion ``(w, x, y, z)``, the master's wrist roll
-    ``q_m[5]`` (rad).
+    ``pose`` (4, 4): the stylus in the master base, mm; ``out[8:14]`` must hold
+    its master joints ``q_m``.  Writes ``out[0:8]``, the wire's ``COMMAND``
+    floats: tool-tip position in the port frame, mm (``ms m2p (p - m_ref) +
+    ref_tip``, section 2.5), orientation ``m2p R`` as a unit quaternion, the
+    master's wrist roll ``q_m[5]`` (rad).
     """
     m2p = geo[G_M2P : G_M2P + 9].reshape((3, 3))
     p0 = 1e-3 * pose[0, 3]
@@ -182,15 +178,12 @@ def command_from_stylus(pose: np.ndarray, geo: np.ndarray, out: np.ndarray) -> N
 @njit(cache=True, nogil=True)
 def slave_target(x: float, y: float, z: float, qw: float, qx: float, qy: float, qz: float,
                  geo: np.ndarray, buf: np.ndarray) -> None:  # pragma: no cover - compiled
-    """The slave's half: a ``COMMAND`` -> the DLS IK's primary target and the master pose it maps back to.
+    """The slave's half: a ``COMMAND``'s pose floats -> the DLS IK's primary target and the master pose it maps to.
 
-    ``x, y, z, qw, qx, qy, qz``: the command's pose floats (position mm,
-    quaternion).  Writes into ``buf`` (``N_TARGET``,; layout ``T_*``): the
-    tool pose in the slave base -- position (3,, m) at ``T_POSITION``,
-    rotation (3x3, row-major) at ``T_ROTATION`` -- and the stylus pose this
-    command maps back to (the inverse of section 2.5's mapping; (3, 4)
-    row-major, m) at ``T_MASTER_POSE``, whose PHANToM joints give the wrist
-    entries of the secondary target (see :class:`~telesurg.teleop.SlaveStation`).
+    Writes into ``buf`` (layout ``T_*``): the tool pose in the slave base
+    (position, m; rotation, row-major) and the stylus pose the command maps back
+    to (the inverse of section 2.5's mapping; (3, 4) row-major, m), whose
+    PHANToM joints give the wrist of the secondary target.
     """
     port_r = geo[G_PORT_R : G_PORT_R + 9].reshape((3, 3))
     m2p = geo[G_M2P : G_M2P + 9].reshape((3, 3))
@@ -235,11 +228,8 @@ def stylus_state(hx: float, hy: float, hz: float, vx: float, vy: float, vz: floa
                  geo: np.ndarray, pose: np.ndarray, twist: np.ndarray) -> None:  # pragma: no cover - compiled
     """Stylus pose (4, 4) and twist (6,) in the master base (mm, mm/s, rad/s) of the hand's state.
 
-    ``hx, hy, hz`` (mm) and ``vx, vy, vz`` (mm/s): the hand's displacement
-    from the master reference and its velocity, in port axes.  The gimbal
-    centre is ``1000 m_ref + m2p^T h``; the orientation ``r_home Rz(roll)``
-    (the home orientation turned about the stylus axis ``r_home[:, 2]`` at
-    ``roll_rate``).
+    ``h`` (mm) and ``v`` (mm/s): the hand's displacement from the master reference and its velocity, port
+    axes.  The gimbal centre is ``1000 m_ref + m2p^T h``, the orientation ``r_home Rz(roll)``.
     """
     m2p = geo[G_M2P : G_M2P + 9].reshape((3, 3))
     r_home = geo[G_R_HOME : G_R_HOME + 9].reshape((3, 3))
@@ -308,17 +298,12 @@ def _rotation_from_home(pose: np.ndarray, m2p: np.ndarray, r_home: np.ndarray,
 @njit(cache=True, nogil=True)
 def master_motion(pose: np.ndarray, twist: np.ndarray, differentiate: bool, dt: float, geo: np.ndarray,
                   motion: np.ndarray) -> None:  # pragma: no cover - compiled
-    """The master's motion in port axes ``motion`` (12,) of the stylus's pose and twist.
+    """The master motion of :meth:`telesurg.haptics.HapticRenderer.pack_input` (12,) of the stylus's pose and twist.
 
-    From the stylus's ``pose`` (4, 4; mm) and ``twist`` (6,: mm/s, rad/s) in
-    the master base: ``motion[0:3]`` velocity (mm/s), ``motion[3:6]`` angular
-    velocity (rad/s), ``motion[6:9]`` position from the master reference
-    (mm), ``motion[9:12]`` the rotation from the home orientation as a
-    rotation vector (rad) -- the master motion of
-    :meth:`telesurg.haptics.HapticRenderer.pack_input`.  With
-    ``differentiate`` the velocities are the differences of position and
-    rotation vector from the values ``motion`` holds (the last tick's) over
-    ``dt``, and ``twist`` is not read.
+    ``pose`` (4, 4; mm) and ``twist`` (6,: mm/s, rad/s) in the master base give, in port axes, velocity,
+    angular velocity, position from the master reference and rotation vector from home.  With
+    ``differentiate`` the velocities are the differences from the values ``motion`` holds (the last tick's)
+    over ``dt``, and ``twist`` is not read.
     """
     iv = 0
     iw = 3

@@ -260,8 +260,7 @@ class ClosedLoop:
     ----------
     model : ExpertModel
         Fitted expert model: the PED assistance's region and the DV reference.
-    config : ClosedLoopConfig, optional
-        Defaults to ``ClosedLoopConfig()``.
+    config : ClosedLoopConfig, default ClosedLoopConfig()
 
     Attributes
     ----------

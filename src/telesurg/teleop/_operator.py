@@ -380,7 +380,6 @@ class Teleoperator:
         Parameters
         ----------
         t : float
-            Time, s.
         fx, fy, fz : float
             Force the master applies to the hand now, N, port axes (``-fz`` is
             the felt resistance to insertion).

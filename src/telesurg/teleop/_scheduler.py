@@ -44,7 +44,6 @@ class Scheduler:
     Parameters
     ----------
     period_s : float, default 1e-3
-        Tick period, s.
     spin_s : float, default 2e-4
         Spin this long before each deadline (after sleeping); 0 sleeps only.
     clock : Clock, default MonotonicClock()
