@@ -353,15 +353,8 @@ class HapticRenderer:
     -3.4
     """
 
-    def __init__(
-        self,
-        mode: FeedbackMode | str,
-        *,
-        scaling: ForceScaling | None = None,
-        assistance: PEDAssistance | None = None,
-        dt_s: float = 1e-3,
-        passivity: bool = True,
-    ) -> None:
+    def __init__(self, mode: FeedbackMode | str, *, scaling: ForceScaling | None = None,
+                 assistance: PEDAssistance | None = None, dt_s: float = 1e-3, passivity: bool = True) -> None:
         try:
             self.mode = FeedbackMode(mode)
         except ValueError:
@@ -470,18 +463,11 @@ class HapticRenderer:
             self._po[S_ACTIVE] = 0.0
             self._po[_PO_STATE + S_ACTIVE] = 0.0
 
-    def render(
-        self,
-        force_N: ArrayLike,
-        torque_Nm: ArrayLike,
-        depth_mm: float,
-        deviation_mm: ArrayLike,
-        in_tissue: bool,
-        master_velocity_mm_per_s: ArrayLike,
-        master_angular_velocity_rad_per_s: ArrayLike = (0.0, 0.0, 0.0),
-        master_position_mm: ArrayLike = (0.0, 0.0, 0.0),
-        master_angle_rad: ArrayLike = (0.0, 0.0, 0.0),
-    ) -> HapticOutput:
+    def render(self, force_N: ArrayLike, torque_Nm: ArrayLike, depth_mm: float, deviation_mm: ArrayLike,
+               in_tissue: bool, master_velocity_mm_per_s: ArrayLike,
+               master_angular_velocity_rad_per_s: ArrayLike = (0.0, 0.0, 0.0),
+               master_position_mm: ArrayLike = (0.0, 0.0, 0.0),
+               master_angle_rad: ArrayLike = (0.0, 0.0, 0.0)) -> HapticOutput:
         """Checked :meth:`render_into`.
 
         Parameters

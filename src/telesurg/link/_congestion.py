@@ -295,19 +295,10 @@ class DelayBasedRate(_MeteredRate):
         If a parameter is out of its range.
     """
 
-    def __init__(
-        self,
-        *,
-        min_rate_hz: float = 100.0,
-        max_rate_hz: float = 1000.0,
-        target_qdelay_s: float = 0.003,
-        gain_hz_per_s: float = 500.0,
-        beta: float = 0.85,
-        interval_s: float = 0.02,
-        loss_threshold: float = 0.1,
-        feedback_timeout_s: float = 0.2,
-        initial_rate_hz: float | None = None,
-    ) -> None:
+    def __init__(self, *, min_rate_hz: float = 100.0, max_rate_hz: float = 1000.0, target_qdelay_s: float = 0.003,
+                 gain_hz_per_s: float = 500.0, beta: float = 0.85, interval_s: float = 0.02,
+                 loss_threshold: float = 0.1, feedback_timeout_s: float = 0.2,
+                 initial_rate_hz: float | None = None) -> None:
         owner = "DelayBasedRate"
         super().__init__(owner, min_rate_hz, max_rate_hz, initial_rate_hz, interval_s, feedback_timeout_s)
         self._target_ns = _ns(positive(owner, "target_qdelay_s", target_qdelay_s))
@@ -336,26 +327,18 @@ class AimdRate(_MeteredRate):
 
     At the close of each feedback interval the rate grows by
     ``increase_hz_per_s * dt`` if the interval lost nothing (and the peer
-    accepted something new), and is
-    multiplied by ``beta`` (0.5, Reno's halving) if it lost anything, at most
-    once per interval plus RTT.  It reacts only once the bottleneck buffer
-    has overflowed, so it keeps that buffer full on every cycle.
+    accepted something new), and is multiplied by ``beta`` (Reno's halving) if
+    it lost anything, at most once per interval plus RTT.
 
     Parameters
     ----------
-    min_rate_hz, max_rate_hz : float, default 100, 1000
-        Floor and ceiling of the rate, packets/s.
     increase_hz_per_s : float, default 500
         Additive increase per second, packets/s^2 (the same slope as
         :class:`DelayBasedRate` at full headroom).
     beta : float, default 0.5
         Multiplicative decrease on loss, in (0, 1).
-    interval_s : float, default 0.02
-        Shortest feedback interval, s.
-    feedback_timeout_s : float, default 0.2
-        Shortest time without progress in the peer's reports before the rate halves, s.
-    initial_rate_hz : float, optional
-        Starting rate, packets/s; the floor by default.
+    min_rate_hz, max_rate_hz, interval_s, feedback_timeout_s, initial_rate_hz
+        As for :class:`DelayBasedRate` (same defaults).
 
     Raises
     ------
@@ -363,17 +346,9 @@ class AimdRate(_MeteredRate):
         If a parameter is out of its range.
     """
 
-    def __init__(
-        self,
-        *,
-        min_rate_hz: float = 100.0,
-        max_rate_hz: float = 1000.0,
-        increase_hz_per_s: float = 500.0,
-        beta: float = 0.5,
-        interval_s: float = 0.02,
-        feedback_timeout_s: float = 0.2,
-        initial_rate_hz: float | None = None,
-    ) -> None:
+    def __init__(self, *, min_rate_hz: float = 100.0, max_rate_hz: float = 1000.0, increase_hz_per_s: float = 500.0,
+                 beta: float = 0.5, interval_s: float = 0.02, feedback_timeout_s: float = 0.2,
+                 initial_rate_hz: float | None = None) -> None:
         owner = "AimdRate"
         super().__init__(owner, min_rate_hz, max_rate_hz, initial_rate_hz, interval_s, feedback_timeout_s)
         self._increase = positive(owner, "increase_hz_per_s", increase_hz_per_s)

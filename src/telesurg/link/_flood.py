@@ -27,17 +27,9 @@ MAX_CATCH_UP = 16
 """Most datagrams sent back to back to catch up after a late wake; older slots are skipped."""
 
 
-def flood(
-    target: tuple[str, int],
-    rate_pps: float,
-    size_bytes: int,
-    duration_s: float,
-    *,
-    on_s: float | None = None,
-    off_s: float | None = None,
-    clock: Clock | None = None,
-    sleep: Callable[[float], Any] | None = None,
-) -> dict[str, float | int]:
+def flood(target: tuple[str, int], rate_pps: float, size_bytes: int, duration_s: float, *, on_s: float | None = None,
+          off_s: float | None = None, clock: Clock | None = None,
+          sleep: Callable[[float], Any] | None = None) -> dict[str, float | int]:
     """Send ``size_bytes`` datagrams to a loopback ``target`` at ``rate_pps`` for ``duration_s``.
 
     Datagram ``k`` is due at ``k / rate_pps`` seconds after the start (an

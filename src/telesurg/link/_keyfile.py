@@ -18,12 +18,8 @@ _KEY_BYTES = 32
 _MAX_FILE_BYTES = 256
 
 
-def generate_keyfile(
-    path: str | os.PathLike[str],
-    *,
-    force: bool = False,
-    entropy: Callable[[int], bytes] = secrets.token_bytes,
-) -> Path:
+def generate_keyfile(path: str | os.PathLike[str], *, force: bool = False,
+                     entropy: Callable[[int], bytes] = secrets.token_bytes) -> Path:
     """Write a new pre-shared key to ``path`` with mode 0600, atomically.
 
     Parameters

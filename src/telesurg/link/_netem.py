@@ -133,21 +133,10 @@ class NetemConfig:
         object.__setattr__(self, "bottleneck_on", tuple(d for d in DIRECTIONS if d in on))
 
     @classmethod
-    def from_options(
-        cls,
-        loss: float = 0.0,
-        burst_ms: float | None = None,
-        outage_ms: float | None = None,
-        outage_at_s: float = DEFAULT_OUTAGE_AT_S,
-        delay_ms: float = 0.0,
-        jitter_ms: float = 0.0,
-        error: float = 0.0,
-        capacity_bps: float | None = None,
-        queue_bytes: int = DEFAULT_QUEUE_BYTES,
-        seed: int = 0,
-        *,
-        bottleneck_on: tuple[str, ...] = DIRECTIONS,
-    ) -> NetemConfig:
+    def from_options(cls, loss: float = 0.0, burst_ms: float | None = None, outage_ms: float | None = None,
+                     outage_at_s: float = DEFAULT_OUTAGE_AT_S, delay_ms: float = 0.0, jitter_ms: float = 0.0,
+                     error: float = 0.0, capacity_bps: float | None = None, queue_bytes: int = DEFAULT_QUEUE_BYTES,
+                     seed: int = 0, *, bottleneck_on: tuple[str, ...] = DIRECTIONS) -> NetemConfig:
         """The same impairment both ways, from the ``telesurg netem`` options.
 
         Parameters

@@ -181,15 +181,9 @@ def _run(tissue_params: TissueParams, op_params: OperatorParams, rng: np.random.
     )
 
 
-def simulate_insertion(
-    rng: np.random.Generator,
-    *,
-    operator: str | OperatorParams = "expert",
-    tissue: TissueParams | None = None,
-    rate_hz: float = 1000.0,
-    demo_id: str = "1",
-    max_duration_s: float = _MAX_DURATION_S,
-) -> tuple[Demonstration, InsertionTruth]:
+def simulate_insertion(rng: np.random.Generator, *, operator: str | OperatorParams = "expert",
+                       tissue: TissueParams | None = None, rate_hz: float = 1000.0, demo_id: str = "1",
+                       max_duration_s: float = _MAX_DURATION_S) -> tuple[Demonstration, InsertionTruth]:
     """Simulate one trocar insertion and record it as a demonstration.
 
     Parameters
@@ -241,9 +235,8 @@ def simulate_insertion(
     return demo, truth
 
 
-def generate_demonstrations(
-    n: int, rng: np.random.Generator, *, operator: str = "expert", rate_hz: float = 1000.0
-) -> DemoSet:
+def generate_demonstrations(n: int, rng: np.random.Generator, *, operator: str = "expert",
+                            rate_hz: float = 1000.0) -> DemoSet:
     """Simulate ``n`` insertions, each on a new patient by a new operator draw.
 
     Parameters
@@ -295,13 +288,8 @@ def default_demonstrations() -> DemoSet:
     return DemoSet(demos.demos, source=f"synthetic:seed={DEFAULT_SEED}")
 
 
-def true_mean_profile(
-    depth_mm: NDArray[np.float64],
-    rng: np.random.Generator,
-    n_mc: int = 200,
-    *,
-    operator: str = "expert",
-) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+def true_mean_profile(depth_mm: NDArray[np.float64], rng: np.random.Generator, n_mc: int = 200, *,
+                      operator: str = "expert") -> tuple[NDArray[np.float64], NDArray[np.float64]]:
     """Population mean and spread of the noise-free force against depth.
 
     For each of ``n_mc`` simulated insertions (new patient and operator draw

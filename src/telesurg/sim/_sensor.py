@@ -33,12 +33,8 @@ _NANO25_TORQUE_RANGE_NM = 3.0
 POSITION_NOISE_MM: float = 0.02
 
 
-def sensor_readings(
-    position_mm: NDArray[np.float64],
-    force_N: NDArray[np.float64],
-    torque_Nm: NDArray[np.float64],
-    rng: np.random.Generator,
-) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
+def sensor_readings(position_mm: NDArray[np.float64], force_N: NDArray[np.float64], torque_Nm: NDArray[np.float64],
+                    rng: np.random.Generator) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
     """Readings of the tracker and the Nano25 for true signals.
 
     Parameters

@@ -373,15 +373,8 @@ class ClosedLoop:
         q_m = out[8:14].copy()
         return q_m, position, rotation
 
-    def run_trial(
-        self,
-        participant: TeleoperatorParams,
-        mode: FeedbackMode | str,
-        rng: np.random.Generator,
-        *,
-        tissue: TissueParams | None = None,
-        step_times_ns: list[int] | None = None,
-    ) -> TrialResult:
+    def run_trial(self, participant: TeleoperatorParams, mode: FeedbackMode | str, rng: np.random.Generator, *,
+                  tissue: TissueParams | None = None, step_times_ns: list[int] | None = None) -> TrialResult:
         """Simulate one insertion by ``participant`` in condition ``mode``.
 
         Parameters

@@ -276,9 +276,8 @@ class Teleoperator:
         """Name of the current state of the task."""
         return self._task.phase.name.lower() if self._ready else "unset"
 
-    def reset(
-        self, rng: np.random.Generator, dt_s: float, n_steps: int, hand_start_mm: tuple[float, float, float]
-    ) -> None:
+    def reset(self, rng: np.random.Generator, dt_s: float, n_steps: int,
+              hand_start_mm: tuple[float, float, float]) -> None:
         """Draw this trial's realisation and go back to state A.
 
         Parameters
@@ -334,16 +333,9 @@ class Teleoperator:
         tc = self._task.t_contact if self._ready else math.inf
         return None if tc == math.inf else tc
 
-    def step(
-        self,
-        t_s: float,
-        felt_force_N: tuple[float, float, float],
-        tip_mm: tuple[float, float, float],
-        entry_mm: tuple[float, float] | None,
-        contact_time_s: float | None,
-        breakthrough_time_s: float | None,
-        hand_z_mm: float,
-    ) -> TeleoperatorCommand:
+    def step(self, t_s: float, felt_force_N: tuple[float, float, float], tip_mm: tuple[float, float, float],
+             entry_mm: tuple[float, float] | None, contact_time_s: float | None, breakthrough_time_s: float | None,
+             hand_z_mm: float) -> TeleoperatorCommand:
         """Checked :meth:`step_unchecked` (see there for the arguments)."""
         if not self._ready:
             raise ConfigError("Teleoperator.step called before reset(...)")
@@ -361,20 +353,9 @@ class Teleoperator:
             )
         )
 
-    def step_unchecked(
-        self,
-        t: float,
-        fx: float,
-        fy: float,
-        fz: float,
-        tip_x: float,
-        tip_y: float,
-        entry_x: float,
-        entry_y: float,
-        t_contact: float,
-        t_through: float,
-        hand_z: float,
-    ) -> tuple[float, float, float, float, float, float]:
+    def step_unchecked(self, t: float, fx: float, fy: float, fz: float, tip_x: float, tip_y: float, entry_x: float,
+                       entry_y: float, t_contact: float, t_through: float,
+                       hand_z: float) -> tuple[float, float, float, float, float, float]:
         """One step of the operator (the 1 kHz path).
 
         Parameters

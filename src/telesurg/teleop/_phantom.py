@@ -77,16 +77,9 @@ class PhantomMaster:
     clock_ns : callable, default :func:`time.monotonic_ns`
     """
 
-    def __init__(
-        self,
-        device_name: str = "Default Device",
-        *,
-        device_to_master: ArrayLike | None = None,
-        max_force_N: float = PREMIUM_15_PEAK_FORCE_N,
-        stale_force_s: float = 0.05,
-        sdk: ModuleType | None = None,
-        clock_ns: Callable[[], int] = time.monotonic_ns,
-    ) -> None:
+    def __init__(self, device_name: str = "Default Device", *, device_to_master: ArrayLike | None = None,
+                 max_force_N: float = PREMIUM_15_PEAK_FORCE_N, stale_force_s: float = 0.05,
+                 sdk: ModuleType | None = None, clock_ns: Callable[[], int] = time.monotonic_ns) -> None:
         max_force_N = positive("PhantomMaster", "max_force_N", max_force_N)
         stale_force_s = positive("PhantomMaster", "stale_force_s", stale_force_s)
         m = np.eye(4) if device_to_master is None else np.asarray(device_to_master, dtype=np.float64)

@@ -116,16 +116,9 @@ class _StatusThread:
             self._publish()
 
 
-def run_session(
-    session: Any,
-    endpoint: Endpoint,
-    config: RuntimeConfig,
-    *,
-    injector: ValueErrorInjector | None = None,
-    status_file: str | os.PathLike[str] | None = None,
-    view: Callable[[dict[str, Any]], None] | None = None,
-    on_start: Callable[[Runtime], None] | None = None,
-) -> dict[str, Any]:
+def run_session(session: Any, endpoint: Endpoint, config: RuntimeConfig, *, injector: ValueErrorInjector | None = None,
+                status_file: str | os.PathLike[str] | None = None, view: Callable[[dict[str, Any]], None] | None = None,
+                on_start: Callable[[Runtime], None] | None = None) -> dict[str, Any]:
     """Run ``session`` (a :class:`SlaveSession` or :class:`MasterSession`) on ``endpoint`` until it ends.
 
     Parameters

@@ -164,17 +164,10 @@ class Runtime:
         ``until_ns`` (:data:`IDLE_MARGIN_S` before the scheduler's spin).
     """
 
-    def __init__(
-        self,
-        endpoint: Endpoint,
-        station: LinkedStation,
-        config: RuntimeConfig | None = None,
-        *,
-        injector: ValueErrorInjector | None = None,
-        scheduler: Scheduler | None = None,
-        on_tick: Callable[[float, Any, Any], None] | None = None,
-        idle: Callable[[int], None] | None = None,
-    ) -> None:
+    def __init__(self, endpoint: Endpoint, station: LinkedStation, config: RuntimeConfig | None = None, *,
+                 injector: ValueErrorInjector | None = None, scheduler: Scheduler | None = None,
+                 on_tick: Callable[[float, Any, Any], None] | None = None,
+                 idle: Callable[[int], None] | None = None) -> None:
         self.endpoint = endpoint
         self.station = station
         self.config = config if config is not None else RuntimeConfig()

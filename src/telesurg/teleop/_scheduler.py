@@ -53,15 +53,8 @@ class Scheduler:
         Lateness samples kept for the percentiles (10 minutes at 1 kHz).
     """
 
-    def __init__(
-        self,
-        period_s: float = 1e-3,
-        *,
-        spin_s: float = 2e-4,
-        clock: Clock | None = None,
-        sleep: Callable[[float], Any] = time.sleep,
-        history: int = 600_000,
-    ) -> None:
+    def __init__(self, period_s: float = 1e-3, *, spin_s: float = 2e-4, clock: Clock | None = None,
+                 sleep: Callable[[float], Any] = time.sleep, history: int = 600_000) -> None:
         if not period_s > 0:
             raise ConfigError(f"period_s must be > 0, found {period_s!r}")
         if not 0 <= spin_s < period_s:

@@ -291,19 +291,8 @@ class Supervisor(LatchedFaults):
 
     # -- the tick ------------------------------------------------------------------------------
 
-    def step(
-        self,
-        t_ns: int,
-        command: np.ndarray | None,
-        *,
-        rearm: bool,
-        estop: bool,
-        tip_mm: np.ndarray,
-        depth_mm: float,
-        force_N: np.ndarray,
-        joints_ok: bool,
-        bye: bool = False,
-    ) -> SupervisorOutput:
+    def step(self, t_ns: int, command: np.ndarray | None, *, rearm: bool, estop: bool, tip_mm: np.ndarray,
+             depth_mm: float, force_N: np.ndarray, joints_ok: bool, bye: bool = False) -> SupervisorOutput:
         """Advance one tick.
 
         Parameters
