@@ -138,7 +138,7 @@ class GMR:
         (d_out,) and ``cov_out`` (d_out, d_out) are overwritten.  Not
         thread-safe (shares work buffers).
         """
-        _kernels.gmr_at(x, self._P, self._I, 0, self._out)
+        _kernels.gmr_at(x, 0, self._P, self._I, 0, self._out, 0)
         d = self.n_outputs
         mean_out[:] = self._out[:d]
         cov_out[:] = self._out[d:].reshape(d, d)

@@ -24,7 +24,7 @@ FLAT_STRIDE = 13
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
-def gmr_at(x, P, layout, g, out):  # pragma: no cover - compiled
+def gmr_at(x, x_at, P, layout, g, out, out_at):  # pragma: no cover - compiled
     """Condition group ``g`` of a flat pack on one input ``x`` (eqs. 4-8): the one GMR implementation.
 
     Numba's dispatch costs about 0.1-0.25 us per array argument and an array
@@ -36,8 +36,9 @@ def gmr_at(x, P, layout, g, out):  # pragma: no cover - compiled
     d_in), b (K, d_out), cov_cond (K, d_out, d_out) (see
     :class:`~telesurg.model.RegressionMatrices`), of the work buffers
     log_gamma (K,) and mu_hat (K, d_out), then the offsets in ``out`` of the
-    group's mean (d_out,) and row-major covariance (d_out, d_out).  ``x``
-    has the group's d_in values.
+    group's mean (d_out,) and row-major covariance (d_out, d_out), counted
+    from ``out_at``.  The input is ``x[x_at : x_at + d_in]`` (offsets, not
+    views: a kernel may keep its input and output in its own state record).
 
     The responsibilities ``gamma_k(x)`` are computed in log space (eq. 6),
     the mean is ``sum_k gamma_k mu_k(x)`` (eq. 7, ``mu_k(x) = A_k x + b_k``,
@@ -56,8 +57,8 @@ def gmr_at(x, P, layout, g, out):  # pragma: no cover - compiled
     o_cc = layout[h + 8]
     o_lg = layout[h + 9]
     o_mh = layout[h + 10]
-    o_mean = layout[h + 11]
-    o_cov = layout[h + 12]
+    o_mean = out_at + layout[h + 11]
+    o_cov = out_at + layout[h + 12]
     m = -np.inf
     for k in range(K):
         q = 0.0
@@ -65,7 +66,7 @@ def gmr_at(x, P, layout, g, out):  # pragma: no cover - compiled
             s = 0.0
             row = o_pc + (k * d_in + i) * d_in
             for j in range(i + 1):
-                s += P[row + j] * (x[j] - P[o_mu + k * d_in + j])
+                s += P[row + j] * (x[x_at + j] - P[o_mu + k * d_in + j])
             q += s * s
         lg = P[o_ln + k] - 0.5 * q
         P[o_lg + k] = lg
@@ -87,7 +88,7 @@ def gmr_at(x, P, layout, g, out):  # pragma: no cover - compiled
             s = P[o_b + k * d_out + o]
             arow = o_A + (k * d_out + o) * d_in
             for i in range(d_in):
-                s += P[arow + i] * x[i]
+                s += P[arow + i] * x[x_at + i]
             P[o_mh + k * d_out + o] = s
             out[o_mean + o] += gk * s
         for o in range(d_out):
@@ -106,7 +107,7 @@ def gmr_at(x, P, layout, g, out):  # pragma: no cover - compiled
 def gmr_flat(x, P, layout, out):  # pragma: no cover - compiled
     """Every group of a flat pack (:func:`gmr_at`) conditioned on the same input ``x``, in one call."""
     for g in range(layout[0]):
-        gmr_at(x, P, layout, g, out)
+        gmr_at(x, 0, P, layout, g, out, 0)
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
@@ -122,6 +123,6 @@ def warm_up() -> None:
     P = np.array([0.0, 0.0, 1.0, 0.0, 0.0, 1.0, 0.0, 0.0])  # log_norm, mu, prec_chol, A, b, cov, work
     layout = np.array([1, K, d_in, d_out, 0, 1, 2, 3, 4, 5, 6, 7, 0, 1], dtype=np.int64)
     out = np.empty(2)
-    gmr_at(np.zeros(d_in), P, layout, 0, out)
+    gmr_at(np.zeros(d_in), 0, P, layout, 0, out, 0)
     gmr_flat(np.zeros(d_in), P, layout, out)
     gmr_rows(np.zeros((1, d_in)), P, layout, np.empty((1, 2)))

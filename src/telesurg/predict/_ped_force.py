@@ -157,7 +157,6 @@ class PEDForcePredictor(RecordPredictor):
         s[pk.F_T_FZ] = t0
         s[pk.F_OUT : pk.F_OUT + 3] = values
         s[pk.F_ACC : pk.F_ACC + 3] = 1.0
-        s[pk.F_COV : pk.F_COV + 9] = (np.eye(3) * noise**2).ravel()
         self._start_record(pk.ped_force_step, s, p, self._pack.buffers, pk.F_OUT, pk.F_ACC)
 
     def _warm_up(self) -> None:
@@ -166,9 +165,16 @@ class PEDForcePredictor(RecordPredictor):
 
     @property
     def cov(self) -> np.ndarray:
-        from ._ped_kernel import F_COV
+        from ._ped_kernel import F_GMR, P_NOISE
 
-        return self._checked()[F_COV : F_COV + 9].reshape(3, 3).copy()
+        s = self._checked()
+        noise2 = float(self._params[P_NOISE]) ** 2
+        cov = s[F_GMR + 3 : F_GMR + 12].reshape(3, 3) + noise2 * np.eye(3)
+        acc = self._accepted_flags != 0.0
+        cov[acc, :] = 0.0  # an accepted field is the sample: only the noise
+        cov[:, acc] = 0.0
+        cov[acc, acc] = noise2
+        return cov
 
     @property
     def n_received(self) -> int:

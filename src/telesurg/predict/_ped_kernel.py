@@ -39,8 +39,8 @@ ACCEPT = 2
 # State record: anchor force (the last accepted sample), current depth, the anchor's depth, the
 # level before an accepted drop and until when a return to it is accepted, axial samples received
 # and rejected, the recent rate of the accepted axial force, the time of the last accepted axial
-# sample, a candidate drop (flag, value, tolerance), the pending windows' counts, the last output,
-# accepted flags and covariance, the GMR input and output, then the pending windows (3 x n_confirm).
+# sample, a candidate drop (flag, value, tolerance), the pending windows' counts, the last output
+# and accepted flags, the GMR input and output, then the pending windows (3 x n_confirm).
 F_F = 0
 F_Z = 3
 F_HAS_ANCHOR = 4
@@ -57,10 +57,9 @@ F_CAND_TOL = 14
 F_NPEND = 15
 F_OUT = 18
 F_ACC = 21
-F_COV = 24
-F_X = 33
-F_GMR = 36  # mean (3) then covariance (9), as PackedGMR lays out one group
-F_PEND = 48
+F_X = 24
+F_GMR = 27  # mean (3) then covariance (9), as PackedGMR lays out one group
+F_PEND = 39
 
 # Parameters: gate, noise, n_confirm, drop_min, revert window, corruption range, the corruption
 # prior (rejected, accepted), the smallest rise, the rate weight, the number of boxes, then the
@@ -173,7 +172,7 @@ def ped_force_tick(s, p, gmr, layout, t, depth, arrived, y):  # pragma: no cover
     ----------
     s : float64 state record (``F_*``), updated in place; ``s[F_OUT:F_OUT+3]``
         receives the rendered force, ``s[F_ACC:]`` the accepted flags and
-        ``s[F_COV:]`` the covariance (row-major 3 x 3).
+        ``s[F_GMR:]`` the GMR's mean and covariance at this tick.
     p : float64 parameters (``P_*``).
     gmr, layout : the ``force_step`` regressor's PackedGMR buffers.
     t : tick time, seconds.
@@ -195,7 +194,7 @@ def ped_force_tick(s, p, gmr, layout, t, depth, arrived, y):  # pragma: no cover
     s[F_X] = s[F_F + 2]
     s[F_X + 1] = z - s[F_Z_ANCHOR]
     s[F_X + 2] = s[F_Z_ANCHOR]
-    gmr_at(s[F_X : F_X + 3], gmr, layout, 0, s[F_GMR : F_GMR + 12])
+    gmr_at(s, F_X, gmr, layout, 0, s, F_GMR)
     n_acc = 0
     for j in range(3):
         pred = s[F_F + j] + s[F_GMR + j]
@@ -244,13 +243,6 @@ def ped_force_tick(s, p, gmr, layout, t, depth, arrived, y):  # pragma: no cover
             s[F_OUT + j] = v
             s[F_ACC + j] = 1.0
             n_acc += 1
-    # covariance: the GMR's predictive covariance plus the noise; an accepted field is the sample
-    for a in range(3):
-        for b in range(3):
-            c = s[F_GMR + 3 + 3 * a + b] + (noise2 if a == b else 0.0)
-            if s[F_ACC + a] != 0.0 or s[F_ACC + b] != 0.0:
-                c = noise2 if a == b else 0.0
-            s[F_COV + 3 * a + b] = c
     if n_acc > 0:  # the accepted fields re-anchor the prediction; the rejected ones carry their prediction
         for j in range(3):
             s[F_F + j] = s[F_OUT + j]
@@ -394,7 +386,7 @@ def ped_position_tick(s, p, hdr, lanes, gmr, layout, t, y, has_aux, contact, fz)
             # running check that this operator's axial velocity is the experts'
             s[Q_X] = s[Q_FZ]
             s[Q_X + 1] = out[2] - s[Q_CONTACT]
-            gmr_at(s[Q_X : Q_X + 2], gmr, layout, 1, s[Q_GMR : Q_GMR + 4])
+            gmr_at(s, Q_X, gmr, layout, 1, s, Q_GMR)
             a = p[V_CONS_ALPHA]
             s[Q_RES] += a * ((v_m - s[Q_GMR + 2]) - s[Q_RES])
             s[Q_VAR] += a * (s[Q_GMR + 3] - s[Q_VAR])
@@ -411,13 +403,13 @@ def ped_position_tick(s, p, hdr, lanes, gmr, layout, t, y, has_aux, contact, fz)
     else:
         if s[Q_HAS_FZ] == 0.0:
             s[Q_X] = s[Q_ZPRED] - s[Q_CONTACT]
-            gmr_at(s[Q_X : Q_X + 1], gmr, layout, 0, s[Q_GMR : Q_GMR + 4])
+            gmr_at(s, Q_X, gmr, layout, 0, s, Q_GMR)
             v_e = s[Q_GMR]
             var_e = s[Q_GMR + 1]
         else:
             s[Q_X] = s[Q_FZ]
             s[Q_X + 1] = s[Q_ZPRED] - s[Q_CONTACT]
-            gmr_at(s[Q_X : Q_X + 2], gmr, layout, 1, s[Q_GMR : Q_GMR + 4])
+            gmr_at(s, Q_X, gmr, layout, 1, s, Q_GMR)
             v_e = s[Q_GMR + 2]
             var_e = s[Q_GMR + 3]
         prec_e = weight / max(var_e, 1e-12)
