@@ -13,7 +13,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit
+from numba import njit, uint64
 
 __all__ = ["FLAT_HEADER", "FLAT_STRIDE", "gmr_at", "gmr_flat", "gmr_rows", "warm_up"]
 
@@ -45,62 +45,77 @@ def gmr_at(x, x_at, P, layout, g, out, out_at):  # pragma: no cover - compiled
     eq. 4), the covariance ``sum_k gamma_k (Sigma_k + mu_k mu_k^T) - mu
     mu^T`` (law of total covariance; ``Sigma_k`` from eq. 5).
     """
+    # Offsets are unsigned: numba then skips the negative-index wrap-around test of every access
+    # (a computed signed index cannot be proven non-negative), which cost 40 % of the query.
     h = FLAT_HEADER + FLAT_STRIDE * g
     K = layout[h]
     d_in = layout[h + 1]
     d_out = layout[h + 2]
-    o_ln = layout[h + 3]
-    o_mu = layout[h + 4]
-    o_pc = layout[h + 5]
-    o_A = layout[h + 6]
-    o_b = layout[h + 7]
-    o_cc = layout[h + 8]
-    o_lg = layout[h + 9]
-    o_mh = layout[h + 10]
-    o_mean = out_at + layout[h + 11]
-    o_cov = out_at + layout[h + 12]
+    di = uint64(d_in)
+    do = uint64(d_out)
+    o_ln = uint64(layout[h + 3])
+    o_mu = uint64(layout[h + 4])
+    o_pc = uint64(layout[h + 5])
+    o_A = uint64(layout[h + 6])
+    o_b = uint64(layout[h + 7])
+    o_cc = uint64(layout[h + 8])
+    o_lg = uint64(layout[h + 9])
+    o_mh = uint64(layout[h + 10])
+    o_mean = uint64(out_at + layout[h + 11])
+    o_cov = uint64(out_at + layout[h + 12])
+    xa = uint64(x_at)
     m = -np.inf
     for k in range(K):
+        uk = uint64(k)
         q = 0.0
         for i in range(d_in):
             s = 0.0
-            row = o_pc + (k * d_in + i) * d_in
+            row = o_pc + (uk * di + uint64(i)) * di
             for j in range(i + 1):
-                s += P[row + j] * (x[x_at + j] - P[o_mu + k * d_in + j])
+                uj = uint64(j)
+                s += P[row + uj] * (x[xa + uj] - P[o_mu + uk * di + uj])
             q += s * s
-        lg = P[o_ln + k] - 0.5 * q
-        P[o_lg + k] = lg
+        lg = P[o_ln + uk] - 0.5 * q
+        P[o_lg + uk] = lg
         if lg > m:
             m = lg
     tot = 0.0
     for k in range(K):
-        e = math.exp(P[o_lg + k] - m)
-        P[o_lg + k] = e
+        uk = uint64(k)
+        e = math.exp(P[o_lg + uk] - m)
+        P[o_lg + uk] = e
         tot += e
     inv = 1.0 / tot
     for o in range(d_out):
-        out[o_mean + o] = 0.0
+        uo = uint64(o)
+        out[o_mean + uo] = 0.0
         for p in range(d_out):
-            out[o_cov + o * d_out + p] = 0.0
+            out[o_cov + uo * do + uint64(p)] = 0.0
     for k in range(K):
-        gk = P[o_lg + k] * inv
+        uk = uint64(k)
+        gk = P[o_lg + uk] * inv
         for o in range(d_out):
-            s = P[o_b + k * d_out + o]
-            arow = o_A + (k * d_out + o) * d_in
+            uo = uint64(o)
+            s = P[o_b + uk * do + uo]
+            arow = o_A + (uk * do + uo) * di
             for i in range(d_in):
-                s += P[arow + i] * x[x_at + i]
-            P[o_mh + k * d_out + o] = s
-            out[o_mean + o] += gk * s
+                s += P[arow + uint64(i)] * x[xa + uint64(i)]
+            P[o_mh + uk * do + uo] = s
+            out[o_mean + uo] += gk * s
         for o in range(d_out):
-            mo = P[o_mh + k * d_out + o]
-            crow = o_cc + (k * d_out + o) * d_out
+            uo = uint64(o)
+            mo = P[o_mh + uk * do + uo]
+            crow = o_cc + (uk * do + uo) * do
             for p in range(o + 1):
-                out[o_cov + o * d_out + p] += gk * (P[crow + p] + mo * P[o_mh + k * d_out + p])
+                up = uint64(p)
+                out[o_cov + uo * do + up] += gk * (P[crow + up] + mo * P[o_mh + uk * do + up])
     for o in range(d_out):
+        uo = uint64(o)
         for p in range(o + 1):
-            c = out[o_cov + o * d_out + p] - out[o_mean + o] * out[o_mean + p]
-            out[o_cov + o * d_out + p] = c
-            out[o_cov + p * d_out + o] = c
+            up = uint64(p)
+            c = out[o_cov + uo * do + up] - out[o_mean + uo] * out[o_mean + up]
+            out[o_cov + uo * do + up] = c
+            out[o_cov + up * do + uo] = c
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
