@@ -252,7 +252,7 @@ class KalmanPredictor(LanePredictor):
         """The filter's own state arrays, for a kernel that runs this filter inside its own tick.
 
         A kernel that advances them (with
-        :func:`~telesurg.predict._kalman_kernel.kalman_step`) advances this
+        :func:`~telesurg.predict._kalman_kernel.kalman_tick`) advances this
         filter: its diagnostics (``x``, ``P``, ``cov`` ...) read the same arrays.
 
         Returns

@@ -24,7 +24,7 @@ import math
 import numpy as np
 from numba import njit
 
-__all__ = ["entries_table", "gated_tick", "kalman_lanes", "kalman_step", "lane_size", "tick_steps",
+__all__ = ["entries_table", "gated_tick", "kalman_lanes", "kalman_step", "kalman_tick", "lane_size", "tick_steps",
            "transition_entries"]
 
 MAX_ABS = 1e100  # as telesurg.predict._base.MAX_ABS (literal: numba freezes a global into the cached code)
@@ -231,16 +231,17 @@ def transition_entries(m, dt, tau, fu):  # pragma: no cover - compiled
 
 
 @njit(cache=True, nogil=True, error_model="numpy", inline="always")
-def _predict(m, fu, src, xs, ps, qs, dst, xd, pd):  # pragma: no cover - compiled
+def _predict(m, fu, fo, src, xs, ps, qs, dst, xd, pd):  # pragma: no cover - compiled
     """``x = F x``, ``P = F P F^T + qs Q`` (upper triangles, ``F`` upper triangular) from ``src`` to ``dst``.
 
-    ``xs``/``ps`` (``xd``/``pd``) are the offsets of the state and of its
-    covariance triangle in ``src`` (``dst``); offsets, not slices, because an
-    array view per tick costs more than the arithmetic.
+    ``fu[fo:]`` holds the transition entries; ``xs``/``ps`` (``xd``/``pd``)
+    are the offsets of the state and of its covariance triangle in ``src``
+    (``dst``); offsets, not slices, because an array view per tick costs more
+    than the arithmetic.
     """
     if m == 2:
-        f01, f11 = fu[0], fu[1]
-        u00, u01, u11 = fu[2], fu[3], fu[4]
+        f01, f11 = fu[fo], fu[fo + 1]
+        u00, u01, u11 = fu[fo + 2], fu[fo + 3], fu[fo + 4]
         x0, x1 = src[xs], src[xs + 1]
         p00, p01, p11 = src[ps], src[ps + 1], src[ps + 2]
         a00 = p00 + f01 * p01
@@ -251,8 +252,8 @@ def _predict(m, fu, src, xs, ps, qs, dst, xd, pd):  # pragma: no cover - compile
         dst[pd + 1] = a01 * f11 + qs * u01
         dst[pd + 2] = f11 * f11 * p11 + qs * u11
     else:
-        f01, f02, f11, f12, f22 = fu[0], fu[1], fu[2], fu[3], fu[4]
-        u00, u01, u02, u11, u12, u22 = fu[5], fu[6], fu[7], fu[8], fu[9], fu[10]
+        f01, f02, f11, f12, f22 = fu[fo], fu[fo + 1], fu[fo + 2], fu[fo + 3], fu[fo + 4]
+        u00, u01, u02, u11, u12, u22 = fu[fo + 5], fu[fo + 6], fu[fo + 7], fu[fo + 8], fu[fo + 9], fu[fo + 10]
         x0, x1, x2 = src[xs], src[xs + 1], src[xs + 2]
         p00, p01, p02, p11, p12, p22 = src[ps], src[ps + 1], src[ps + 2], src[ps + 3], src[ps + 4], src[ps + 5]
         a00 = p00 + f01 * p01 + f02 * p02
@@ -318,7 +319,7 @@ def _update(m, src, xs, ps, e, S, r, dst, xd, pd):  # pragma: no cover - compile
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
-def _candidate(m, nc, lane, work):  # pragma: no cover - compiled
+def _candidate(m, nc, lane, buf, wo):  # pragma: no cover - compiled
     """Jump recovery: filter the lane's full window as a new track; do its values agree?
 
     The candidate starts at the window's first value (position variance
@@ -326,8 +327,8 @@ def _candidate(m, nc, lane, work):  # pragma: no cover - compiled
     latter times ``reinit_scale``, no cross-covariance) and is filtered
     through the rest of the window; the values agree when each lies within
     ``agree`` standard deviations of the candidate's prediction.  The
-    candidate's posterior ends in ``work[0:9]``.  ``work`` layout: posterior x
-    (0:3) and P (3:9), prior x (9:12) and P (12:18), entries (18:29).
+    candidate's posterior ends in ``buf[wo:wo+9]``.  Work layout from ``wo``:
+    posterior x (0:3) and P (3:9), prior x (9:12) and P (12:18), entries (18:29).
     """
     r = lane[L_R]
     q = lane[L_Q]
@@ -336,34 +337,34 @@ def _candidate(m, nc, lane, work):  # pragma: no cover - compiled
     wt = L_WINDOW
     wv = L_WINDOW + nc
     zero = r * 0.0
-    work[0] = lane[wv]
-    work[1] = lane[L_XPR + 1]
+    buf[wo + 0] = lane[wv]
+    buf[wo + 1] = lane[L_XPR + 1]
     if m == 2:
-        work[3] = r
-        work[4] = zero
-        work[5] = lane[L_PPR + 2] * s
+        buf[wo + 3] = r
+        buf[wo + 4] = zero
+        buf[wo + 5] = lane[L_PPR + 2] * s
     else:
-        work[2] = lane[L_XPR + 2]
-        work[3] = r
-        work[4] = zero
-        work[5] = zero
-        work[6] = lane[L_PPR + 3] * s
-        work[7] = lane[L_PPR + 4] * s
-        work[8] = lane[L_PPR + 5] * s
-    fu = work[18:29]
+        buf[wo + 2] = lane[L_XPR + 2]
+        buf[wo + 3] = r
+        buf[wo + 4] = zero
+        buf[wo + 5] = zero
+        buf[wo + 6] = lane[L_PPR + 3] * s
+        buf[wo + 7] = lane[L_PPR + 4] * s
+        buf[wo + 8] = lane[L_PPR + 5] * s
+    fu = buf[wo + 18 : wo + 29]  # a view: this path runs only when a window is full
     agree = True
     for j in range(1, nc):
         transition_entries(m, lane[wt + j] - lane[wt + j - 1], lane[L_TAU], fu)
-        _predict(m, fu, work, 0, 3, q, work, 9, 12)
-        S = work[12] + r
-        e = lane[wv + j] - work[9]
+        _predict(m, fu, 0, buf, wo, wo + 3, q, buf, wo + 9, wo + 12)
+        S = buf[wo + 12] + r
+        e = lane[wv + j] - buf[wo + 9]
         agree = agree and (e * e <= agree2 * S)
-        _update(m, work, 9, 12, e, S, r, work, 0, 3)
+        _update(m, buf, wo + 9, wo + 12, e, S, r, buf, wo, wo + 3)
     return agree
 
 
 @njit(cache=True, nogil=True, error_model="numpy", inline="always")
-def gated_tick(m, nc, gated, lane, fu, t, v, work):  # pragma: no cover - compiled
+def gated_tick(m, nc, gated, lane, buf, t, v):  # pragma: no cover - compiled
     """One tick of one lane: predict to ``t``, then gate and update with ``v`` (NaN: nothing arrived).
 
     The rules (see :class:`~telesurg.predict.GatedKalmanPredictor`): the
@@ -384,14 +385,13 @@ def gated_tick(m, nc, gated, lane, fu, t, v, work):  # pragma: no cover - compil
         Jump recovery on.
     lane : (lane_size(nc),) float64
         The lane's state, updated in place.
-    fu : (11,) float64
-        :func:`transition_entries` of this tick's step.
+    buf : (HEADER_SIZE,) float64
+        A header: ``buf[H_FU:]`` holds :func:`transition_entries` of this
+        tick's step, ``buf[H_WORK:]`` is scratch space.
     t : float
         The filter's time (the largest tick time so far), seconds.
     v : float
         The received value; NaN (or ``|v| > MAX_ABS``) when nothing usable arrived.
-    work : (29,) float64
-        Scratch space.
 
     Returns
     -------
@@ -401,7 +401,7 @@ def gated_tick(m, nc, gated, lane, fu, t, v, work):  # pragma: no cover - compil
     """
     q = lane[L_Q]
     qs = q * lane[L_GAP_SCALE] if t - lane[L_TACC] > lane[L_GAP_AFTER] else q
-    _predict(m, fu, lane, L_X, L_P, qs, lane, L_XPR, L_PPR)
+    _predict(m, buf, H_FU, lane, L_X, L_P, qs, lane, L_XPR, L_PPR)
     k2 = m * (m + 1) // 2
     r = lane[L_R]
     S = lane[L_PPR] + r
@@ -429,11 +429,11 @@ def gated_tick(m, nc, gated, lane, fu, t, v, work):  # pragma: no cover - compil
             lane[wv + c] = v
             c += 1
             lane[L_COUNT] = float(c)
-            if c == nc and _candidate(m, nc, lane, work):
+            if c == nc and _candidate(m, nc, lane, buf, H_WORK):
                 for j in range(m):
-                    lane[L_X + j] = work[j]
+                    lane[L_X + j] = buf[H_WORK + j]
                 for j in range(k2):
-                    lane[L_P + j] = work[3 + j]
+                    lane[L_P + j] = buf[H_WORK + 3 + j]
                 lane[L_COUNT] = 0.0
                 lane[L_TACC] = t
                 lane[L_ACC] = A_JUMP
@@ -449,41 +449,41 @@ def gated_tick(m, nc, gated, lane, fu, t, v, work):  # pragma: no cover - compil
 
 
 @njit(cache=True, nogil=True, error_model="numpy", inline="always")
-def _entries_cached(hdr, m, dt, tau, fu):  # pragma: no cover - compiled
-    """:func:`transition_entries` of ``dt`` into ``fu``, from the header's cache of recent steps."""
+def _entries_cached(hdr, m, dt, tau):  # pragma: no cover - compiled
+    """:func:`transition_entries` of ``dt`` into ``hdr[H_FU:]``, from the header's cache of recent steps."""
     for k in range(N_STEPS):
         slot = H_STEPS + 12 * k
         if hdr[slot] == dt:
             for c in range(11):
-                fu[c] = hdr[slot + 1 + c]
+                hdr[H_FU + c] = hdr[slot + 1 + c]
             return
-    transition_entries(m, dt, tau, fu)
+    transition_entries(m, dt, tau, hdr[H_FU : H_FU + 11])
     k = int(hdr[H_NEXT])
     slot = H_STEPS + 12 * k
     hdr[slot] = dt
     for c in range(11):
-        hdr[slot + 1 + c] = fu[c]
+        hdr[slot + 1 + c] = hdr[H_FU + c]
     hdr[H_NEXT] = (k + 1) % N_STEPS
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
-def kalman_step(hdr, lanes, t, y, out):  # pragma: no cover - compiled
-    """One tick of one predictor: :func:`gated_tick` on each field; what ``step`` calls.
+def kalman_tick(hdr, lanes, t, y, out, out_at):  # pragma: no cover - compiled
+    """One tick of one predictor: :func:`gated_tick` on each field, the values into ``out[out_at:]``.
 
     Parameters
     ----------
     hdr : (HEADER_SIZE,) float64
         The predictor's header (``H_*``): model size, window, gating, filter
-        time, the step whose entries ``hdr[H_FU:]`` hold, scratch space.
-        Updated in place.
+        time, the step whose entries ``hdr[H_FU:]`` hold, scratch space, the
+        cache of recent steps.  Updated in place.
     lanes : (d, lane_size(nc)) float64
         One lane per field, updated in place.
     t : float
         Tick time, seconds; a time before the filter's counts as no time elapsed.
     y : (d,) float64
         The received sample (NaN everywhere when nothing arrived).
-    out : (d,) float64
-        Output: the value to render per field.
+    out : float64 array, out_at : int
+        Where the value to render per field goes.
 
     Returns
     -------
@@ -498,19 +498,23 @@ def kalman_step(hdr, lanes, t, y, out):  # pragma: no cover - compiled
         hdr[H_T] = t
     else:
         dt = 0.0
-    fu = hdr[H_FU : H_FU + 11]
     if dt != hdr[H_DT]:
-        _entries_cached(hdr, m, dt, lanes[0, L_TAU], fu)
+        _entries_cached(hdr, m, dt, lanes[0, L_TAU])
         hdr[H_DT] = dt
-    work = hdr[H_WORK : H_WORK + 29]
     tc = hdr[H_T]
     n_acc = 0
     for a in range(lanes.shape[0]):
-        v, ok = gated_tick(m, nc, gated, lanes[a], fu, tc, y[a], work)
-        out[a] = v
+        v, ok = gated_tick(m, nc, gated, lanes[a], hdr, tc, y[a])
+        out[out_at + a] = v
         if ok:
             n_acc += 1
     return n_acc
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def kalman_step(hdr, lanes, t, y, out):  # pragma: no cover - compiled
+    """:func:`kalman_tick` as ``step`` calls it (``out`` (d,))."""
+    return kalman_tick(hdr, lanes, t, y, out, 0)
 
 
 def tick_steps(t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -543,8 +547,7 @@ def kalman_lanes(m, nc, gated, lanes, values, t, step_index, steps, out):  # pra
     ``(step_index, steps)`` their steps (:func:`tick_steps`).
     """
     n = t.shape[0]
-    fu = np.empty(11)
-    work = np.empty(29)
+    buf = np.empty(HEADER_SIZE)  # entries at H_FU, scratch at H_WORK
     table = np.empty((steps.shape[0], 11))
     for j in range(lanes.shape[0]):
         lane = lanes[j]
@@ -554,7 +557,7 @@ def kalman_lanes(m, nc, gated, lanes, values, t, step_index, steps, out):  # pra
             k = step_index[i]
             if k != last:
                 for c in range(11):
-                    fu[c] = table[k, c]
+                    buf[H_FU + c] = table[k, c]
                 last = k
-            y, _ = gated_tick(m, nc, gated, lane, fu, t[i], values[j, i], work)
+            y, _ = gated_tick(m, nc, gated, lane, buf, t[i], values[j, i])
             out[j, i] = y

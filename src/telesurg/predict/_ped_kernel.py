@@ -9,7 +9,7 @@ float64 record (layouts ``F_*`` and ``Q_*``), its parameters another
 ``*_run`` calls it for every tick of a stream (what
 :func:`~telesurg.predict.run_batch` and the experiments run).  The GMR is
 :func:`telesurg.model._kernels.gmr_at` (eqs. 4-8) and the position
-predictor's filter :func:`telesurg.predict._kalman_kernel.kalman_step`, the
+predictor's filter :func:`telesurg.predict._kalman_kernel.kalman_tick`, the
 very functions the rest of telesurg calls.
 
 Set ``NUMBA_DISABLE_JIT=1`` to step through these functions in a Python
@@ -24,7 +24,7 @@ import numpy as np
 from numba import njit
 
 from telesurg.model._kernels import gmr_at
-from telesurg.predict._kalman_kernel import H_M, L_ACC, L_PPR, L_XPR, kalman_step
+from telesurg.predict._kalman_kernel import H_M, L_ACC, L_PPR, L_XPR, kalman_tick
 
 __all__ = ["is_consistent", "ped_force_run", "ped_force_step", "ped_position_run", "ped_position_step"]
 
@@ -344,7 +344,7 @@ def is_consistent(s, p):  # pragma: no cover - compiled
 def ped_position_tick(s, p, hdr, lanes, gmr, layout, t, y, has_aux, contact, fz):  # pragma: no cover - compiled
     """One tick of the position predictor; returns the number of fields accepted.
 
-    The gated filter (:func:`kalman_step`) judges the sample and tracks the
+    The gated filter (:func:`kalman_tick`) judges the sample and tracks the
     operator.  When ``z`` is not accepted, within :data:`V_PLUNGE` of a
     sensed breakthrough, while the operator has lately moved like the experts
     and within the experts' depths, ``z`` is integrated with the fusion of the
@@ -370,8 +370,7 @@ def ped_position_tick(s, p, hdr, lanes, gmr, layout, t, y, has_aux, contact, fz)
     if dt < 0.0:
         dt = 0.0
     s[Q_T] = t
-    out = s[Q_OUT : Q_OUT + 3]
-    n_acc = kalman_step(hdr, lanes, t, y, out)
+    n_acc = kalman_tick(hdr, lanes, t, y, s, Q_OUT)
     for a in range(3):
         s[Q_ACC + a] = 1.0 if lanes[a, L_ACC] != 0.0 else 0.0
     acc_z = s[Q_ACC + 2] != 0.0
@@ -381,25 +380,25 @@ def ped_position_tick(s, p, hdr, lanes, gmr, layout, t, y, has_aux, contact, fz)
     weight = p[V_WEIGHT]
     if acc_z:
         s[Q_IN_GAP] = 0.0
-        s[Q_ZPRED] = out[2]
+        s[Q_ZPRED] = s[Q_OUT + 2]
         if s[Q_HAS_CONTACT] != 0.0 and s[Q_HAS_FZ] != 0.0 and weight > 0.0:
             # running check that this operator's axial velocity is the experts'
             s[Q_X] = s[Q_FZ]
-            s[Q_X + 1] = out[2] - s[Q_CONTACT]
+            s[Q_X + 1] = s[Q_OUT + 2] - s[Q_CONTACT]
             gmr_at(s, Q_X, gmr, layout, 1, s, Q_GMR)
             a = p[V_CONS_ALPHA]
             s[Q_RES] += a * ((v_m - s[Q_GMR + 2]) - s[Q_RES])
             s[Q_VAR] += a * (s[Q_GMR + 3] - s[Q_VAR])
             s[Q_NCONS] += 1.0
         return n_acc
-    depth = out[2] - s[Q_CONTACT]
+    depth = s[Q_OUT + 2] - s[Q_CONTACT]
     if (s[Q_HAS_CONTACT] == 0.0 or weight == 0.0 or t - s[Q_TBREAK] > p[V_PLUNGE] or not is_consistent(s, p)
             or not (p[V_DEPTH_LO] <= depth <= p[V_DEPTH_HI])):
         s[Q_IN_GAP] = 0.0  # no breakthrough lately: the gated filter's own prediction
         return n_acc
     if s[Q_IN_GAP] == 0.0:  # the expert term starts from the filter's prediction of this tick
         s[Q_IN_GAP] = 1.0
-        s[Q_ZPRED] = out[2]
+        s[Q_ZPRED] = s[Q_OUT + 2]
     else:
         if s[Q_HAS_FZ] == 0.0:
             s[Q_X] = s[Q_ZPRED] - s[Q_CONTACT]
@@ -415,7 +414,7 @@ def ped_position_tick(s, p, hdr, lanes, gmr, layout, t, y, has_aux, contact, fz)
         prec_e = weight / max(var_e, 1e-12)
         prec_m = 1.0 / max(p_vv, 1e-12)
         s[Q_ZPRED] += (v_m * prec_m + v_e * prec_e) / (prec_m + prec_e) * dt
-    out[2] = s[Q_ZPRED]
+    s[Q_OUT + 2] = s[Q_ZPRED]
     return n_acc
 
 
