@@ -466,6 +466,18 @@ def _entries_cached(hdr, m, dt, tau):  # pragma: no cover - compiled
     hdr[H_NEXT] = (k + 1) % N_STEPS
 
 
+@njit(cache=True, nogil=True, error_model="numpy", inline="always")
+def _fields(hdr, lanes, tc, y, out, out_at, m, nc, gated):  # pragma: no cover - compiled
+    """:func:`gated_tick` on each field (``m`` and ``gated`` literal at the call: their branches compile away)."""
+    n_acc = 0
+    for a in range(lanes.shape[0]):
+        v, ok = gated_tick(m, nc, gated, lanes[a], hdr, tc, y[a])
+        out[out_at + a] = v
+        if ok:
+            n_acc += 1
+    return n_acc
+
+
 @njit(cache=True, nogil=True, error_model="numpy")
 def kalman_tick(hdr, lanes, t, y, out, out_at):  # pragma: no cover - compiled
     """One tick of one predictor: :func:`gated_tick` on each field, the values into ``out[out_at:]``.
@@ -492,7 +504,6 @@ def kalman_tick(hdr, lanes, t, y, out, out_at):  # pragma: no cover - compiled
     """
     m = int(hdr[H_M])
     nc = int(hdr[H_NC])
-    gated = hdr[H_GATED] != 0.0
     dt = t - hdr[H_T]
     if dt > 0.0:
         hdr[H_T] = t
@@ -502,13 +513,13 @@ def kalman_tick(hdr, lanes, t, y, out, out_at):  # pragma: no cover - compiled
         _entries_cached(hdr, m, dt, lanes[0, L_TAU])
         hdr[H_DT] = dt
     tc = hdr[H_T]
-    n_acc = 0
-    for a in range(lanes.shape[0]):
-        v, ok = gated_tick(m, nc, gated, lanes[a], hdr, tc, y[a])
-        out[out_at + a] = v
-        if ok:
-            n_acc += 1
-    return n_acc
+    if hdr[H_GATED] != 0.0:
+        if m == 2:
+            return _fields(hdr, lanes, tc, y, out, out_at, 2, nc, True)
+        return _fields(hdr, lanes, tc, y, out, out_at, 3, nc, True)
+    if m == 2:
+        return _fields(hdr, lanes, tc, y, out, out_at, 2, nc, False)
+    return _fields(hdr, lanes, tc, y, out, out_at, 3, nc, False)
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
@@ -538,6 +549,18 @@ def entries_table(m, tau, steps, table):  # pragma: no cover - compiled
         transition_entries(m, steps[u], tau, table[u])
 
 
+@njit(cache=True, nogil=True, error_model="numpy", inline="always")
+def _lane_tick(m, nc, gated, lane, buf, t, v):  # pragma: no cover - compiled
+    """:func:`gated_tick`'s rendered value, with ``m`` and ``gated`` literal (their branches compile away)."""
+    if gated:
+        if m == 2:
+            return gated_tick(2, nc, True, lane, buf, t, v)[0]
+        return gated_tick(3, nc, True, lane, buf, t, v)[0]
+    if m == 2:
+        return gated_tick(2, nc, False, lane, buf, t, v)[0]
+    return gated_tick(3, nc, False, lane, buf, t, v)[0]
+
+
 @njit(cache=True, nogil=True, error_model="numpy")
 def kalman_lanes(m, nc, gated, lanes, values, t, step_index, steps, out):  # pragma: no cover - compiled
     """Every lane over every tick: ``values`` (L, n) received (NaN: nothing arrived), ``out`` (L, n).
@@ -559,5 +582,4 @@ def kalman_lanes(m, nc, gated, lanes, values, t, step_index, steps, out):  # pra
                 for c in range(11):
                     buf[H_FU + c] = table[k, c]
                 last = k
-            y, _ = gated_tick(m, nc, gated, lane, buf, t[i], values[j, i])
-            out[j, i] = y
+            out[j, i] = _lane_tick(m, nc, gated, lane, buf, t[i], values[j, i])
