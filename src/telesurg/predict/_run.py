@@ -11,7 +11,7 @@ from numpy.typing import ArrayLike
 from telesurg.channel import ImpairedStream
 from telesurg.errors import ConfigError
 
-from ._base import MAX_ABS, Predictor
+from ._base import Predictor, usable
 
 __all__ = ["rms", "rms_per_field", "run_batch", "run_stream", "start_value"]
 
@@ -29,7 +29,7 @@ def start_value(impaired: ImpairedStream) -> np.ndarray:
     ndarray, shape (d,)
     """
     rec = np.asarray(impaired.received, dtype=np.float64)
-    ok = (rec >= -MAX_ABS) & (rec <= MAX_ABS) & np.asarray(impaired.arrived, dtype=bool)[:, None]
+    ok = usable(rec) & np.asarray(impaired.arrived, dtype=bool)[:, None]
     first = np.argmax(ok, axis=0)
     cols = np.arange(rec.shape[1])
     return np.where(ok[first, cols], rec[first, cols], 0.0)
