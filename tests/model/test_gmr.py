@@ -71,17 +71,75 @@ def test_far_input_stays_finite_log_space() -> None:
     assert np.all(np.linalg.eigvalsh(cov) > 0)
 
 
-def test_conditional_mixture_moments_equal_prediction() -> None:
-    rng = np.random.default_rng(3)
-    mix = random_mixture(rng, 4, 4)
-    g = GMR(mix, ["d3", "d0"])
-    x = np.array([0.5, -1.0])
-    cm = g.conditional_mixture(x)
-    mean = cm.weights @ cm.means
-    second = np.einsum("k,kij->ij", cm.weights, cm.covariances + np.einsum("ki,kj->kij", cm.means, cm.means))
-    m, c = g.predict(x)
-    np.testing.assert_allclose(m, mean, atol=1e-12)
-    np.testing.assert_allclose(c, second - np.outer(mean, mean), atol=1e-11)
+def hand_mixture() -> GaussianMixture:
+    """Three components in (d0, d1, d2) with parameters written out (strongly correlated, unequal weights)."""
+    w = np.array([0.5, 0.3, 0.2])
+    mu = np.array([[0.0, 1.0, -2.0], [3.0, -1.0, 0.5], [-2.0, 4.0, 2.0]])
+    cov = np.array([
+        [[1.0, 0.9, 0.5], [0.9, 2.0, -0.4], [0.5, -0.4, 1.5]],
+        [[0.5, -0.4, 0.2], [-0.4, 1.0, 0.3], [0.2, 0.3, 0.8]],
+        [[2.0, 1.4, -0.8], [1.4, 1.5, -0.3], [-0.8, -0.3, 1.0]],
+    ])
+    return GaussianMixture(w, mu, cov, ("d0", "d1", "d2"))
+
+
+@pytest.mark.parametrize("x", [(0.5, -1.0), (2.0, 0.0), (-3.0, 3.5)])
+def test_conditional_mixture_equals_the_textbook_conditional(x: tuple[float, float]) -> None:
+    """Eqs. 4-6 by hand: responsibilities from scipy's Gaussian density of the given block, means and
+    covariances from explicit Schur complements; the prediction's moments from the law of total covariance."""
+    from scipy.stats import multivariate_normal
+
+    mix = hand_mixture()
+    given, out = [2, 0], [1]  # given out of index order: x[0] is d2, x[1] is d0
+    xv = np.asarray(x)
+    dens, means, covs = [], [], []
+    for w, mu, S in zip(mix.weights, mix.means, mix.covariances, strict=True):
+        S_ii, S_oi = S[np.ix_(given, given)], S[np.ix_(out, given)]
+        dens.append(w * multivariate_normal(mu[given], S_ii).pdf(xv))
+        means.append(mu[out] + S_oi @ np.linalg.solve(S_ii, xv - mu[given]))
+        covs.append(S[np.ix_(out, out)] - S_oi @ np.linalg.solve(S_ii, S_oi.T))
+    h = np.array(dens) / np.sum(dens)
+    means_ref, covs_ref = np.array(means), np.array(covs)
+    g = GMR(mix, ["d2", "d0"])
+    cm = g.conditional_mixture(xv)
+    assert cm.dims == ("d1",)
+    np.testing.assert_allclose(cm.weights, h, rtol=1e-10, atol=1e-14)
+    np.testing.assert_allclose(cm.means, means_ref, rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(cm.covariances, covs_ref, rtol=1e-12, atol=1e-12)
+    mean_ref = h @ means_ref
+    spread = means_ref - mean_ref
+    cov_ref = np.einsum("k,kij->ij", h, covs_ref + np.einsum("ki,kj->kij", spread, spread))
+    m, c = g.predict(xv)
+    np.testing.assert_allclose(m, mean_ref, rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(c, cov_ref, rtol=1e-11, atol=1e-12)
+
+
+def test_prediction_matches_monte_carlo_of_the_joint() -> None:
+    """An oracle that shares no algebra with GMR: sample the joint, keep the draws whose given coordinate
+    falls in a narrow window, compare their mean and variance with the prediction (tolerance: 5 standard
+    errors plus the window's bias)."""
+    mix = hand_mixture()
+    rng = np.random.default_rng(12)
+    n = 2_000_000
+    comp = rng.choice(3, size=n, p=mix.weights)
+    z = rng.standard_normal((n, 3))
+    chol = np.linalg.cholesky(mix.covariances)
+    samples = mix.means[comp] + np.einsum("nij,nj->ni", chol[comp], z)
+    g = GMR(mix, ["d0"])
+    for x0 in (-1.0, 0.5, 2.5):
+        half = 0.02
+        sel = samples[np.abs(samples[:, 0] - x0) <= half, 1:]
+        m, c = g.predict([x0])
+        # the window's bias: the conditional moments vary over +-half (both are smooth, so their values at
+        # the window's edges bound it); the spread of the mean over the window adds at most bias**2
+        edges = [g.predict([x0 + s]) for s in (-half, half)]
+        bias = np.max([np.abs(em - m) for em, _ in edges], axis=0)
+        var_bias = np.max([np.abs(np.diag(ec) - np.diag(c)) for _, ec in edges], axis=0) + bias**2
+        assert sel.shape[0] > 5000
+        se = sel.std(axis=0, ddof=1) / np.sqrt(sel.shape[0])
+        np.testing.assert_array_less(np.abs(sel.mean(axis=0) - m), 5.0 * se + bias)
+        se_var = np.sqrt(np.var((sel - sel.mean(axis=0)) ** 2, axis=0, ddof=1) / sel.shape[0])
+        np.testing.assert_array_less(np.abs(sel.var(axis=0, ddof=1) - np.diag(c)), 5.0 * se_var + var_bias)
 
 
 def test_packed_equals_separate_regressors() -> None:
