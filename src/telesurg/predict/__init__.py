@@ -9,7 +9,9 @@ nothing arrived or the sample was rejected.
 PED (the expert model as prior knowledge, :mod:`telesurg.predict._ped_force`, :mod:`telesurg.predict._ped_position`):
 
 * :class:`PEDForcePredictor` -- the wrench stream at the master (knows its depth);
-* :class:`PEDPositionPredictor` -- the position stream at the slave (knows its force).
+* :class:`PEDPositionPredictor` -- the position stream at the slave (knows its force);
+* :class:`AheadForcePredictor` -- the wrench stream at the master, predicted ahead of the delay from the
+  received sample's age and the master's own depth (:mod:`telesurg.predict._ahead`).
 
 Baselines (fields independent, no expert model):
 
@@ -37,6 +39,7 @@ Example
 True
 """
 
+from ._ahead import AheadForcePredictor, ahead_aux
 from ._base import MAX_ABS, Predictor
 from ._gated import GatedKalmanPredictor
 from ._kalman import KalmanPredictor, kinematic_transition
@@ -48,6 +51,7 @@ from ._tuning import TunedResult, tune
 
 __all__ = [
     "MAX_ABS",
+    "AheadForcePredictor",
     "GatedKalmanPredictor",
     "HoldPredictor",
     "KalmanPredictor",
@@ -56,6 +60,7 @@ __all__ = [
     "PEDPositionPredictor",
     "Predictor",
     "TunedResult",
+    "ahead_aux",
     "kinematic_transition",
     "rms",
     "rms_per_field",
