@@ -80,6 +80,10 @@ class PEDForcePredictor(RecordPredictor):
         the level before the drop is accepted too (the drop was a corrupted
         sample that happened to look like a breakthrough): a false drop then
         costs one sample, not a re-acquisition.
+    use_depth : bool, default True
+        Read the depth from ``aux``.  False ignores it (the depth stays
+        unknown, so the GMR sees no depth travelled): the ablation of what
+        the master's knowledge of its own depth adds (``docs/predictors.md``).
     name : str, default "ped"
 
     Notes
@@ -109,6 +113,7 @@ class PEDForcePredictor(RecordPredictor):
         revert_window_s: float = 0.02,
         box_coverage: float = 0.99,
         corruption_range_N: float = 150.0,
+        use_depth: bool = True,
         name: str = "ped",
     ) -> None:
         self.model = model
@@ -120,6 +125,7 @@ class PEDForcePredictor(RecordPredictor):
         self.revert_window_s = revert_window_s
         self.box_coverage = box_coverage
         self.corruption_range_N = corruption_range_N
+        self.use_depth = use_depth
         self.name = name
 
     def reset(self, y0: np.ndarray, t0_s: float) -> None:
@@ -133,6 +139,8 @@ class PEDForcePredictor(RecordPredictor):
         revert = non_negative(owner, "revert_window_s", self.revert_window_s)
         drop = positive(owner, "drop_min_N", self.drop_min_N)
         margin = positive(owner, "puncture_margin_mm", self.puncture_margin_mm)
+        if not isinstance(self.use_depth, bool):
+            raise ConfigError(f"{owner}: use_depth must be True or False, got {self.use_depth!r}")
         if not isinstance(self.model, ExpertModel) or "force_step" not in getattr(self.model, "signals_", {}):
             raise ConfigError(f"{owner}: model must be a fitted ExpertModel with a 'force_step' group")
         values, t0 = check_start(owner, y0, t0_s)
@@ -143,14 +151,8 @@ class PEDForcePredictor(RecordPredictor):
         self._pack = PackedGMR([self.model.regressor("force_step", given=FORCE_STEP_GIVEN, predict=_DF)])
         self.model.warm_up()
         self._boxes = _puncture_boxes(self.model.punctures_, margin, cover)
-        p = np.zeros(pk.P_BOX + pk.BOX * len(self._boxes))
-        p[[pk.P_GATE, pk.P_NOISE, pk.P_NCONF, pk.P_DROP, pk.P_REVERT, pk.P_RANGE]] = (
-            gate, noise, nc, drop, revert, corruption_range)
-        p[[pk.P_EPS0, pk.P_EPS1, pk.P_MIN_RISE, pk.P_RATE_W, pk.P_NBOX]] = (
-            *_EPS_PRIOR, _MIN_RISE_N, _RATE_WEIGHT, len(self._boxes))
-        for k, box in enumerate(self._boxes):
-            p[pk.P_BOX + pk.BOX * k : pk.P_BOX + pk.BOX * (k + 1)] = np.concatenate([box.lo, box.hi, box.centre,
-                                                                                     box.sd])
+        p = breakthrough_params(self._boxes, gate=gate, noise_N=noise, n_confirm=nc, drop_min_N=drop,
+                                revert_window_s=revert, corruption_range_N=corruption_range)
         s = np.zeros(pk.force_state_size(nc))
         s[pk.F_F : pk.F_F + 3] = values
         s[pk.F_ALT_UNTIL] = -math.inf
@@ -190,7 +192,7 @@ class PEDForcePredictor(RecordPredictor):
 
     def step(self, t_s: float, y: np.ndarray | None, aux: np.ndarray | None = None) -> np.ndarray:
         values, arrived = self._sample(y)
-        depth = math.nan if aux is None else float(aux[0])
+        depth = math.nan if aux is None or not self.use_depth else float(aux[0])
         self.accepted = self._step_kernel(self._state, self._params, self._gmr, self._layout, float(t_s), depth,
                                           arrived, values) == 3
         return self._rendered.copy()
@@ -237,7 +239,7 @@ class PEDForcePredictor(RecordPredictor):
         if n < 0 or rec.shape != (n, 3) or got.shape != (n,):
             raise ConfigError(f"{owner}: expected received (n, 3), arrived (n,) and t (n,), got shapes "
                               f"{rec.shape}, {got.shape} and {times.shape}")
-        if aux is None:
+        if aux is None or not self.use_depth:
             depth = np.full(n, np.nan)
         else:
             a = np.asarray(aux, dtype=np.float64)
@@ -248,6 +250,27 @@ class PEDForcePredictor(RecordPredictor):
         gmr, layout = self._pack.buffers
         ped_force_run(s, self._params, gmr, layout, rec, got, times, depth, out)
         return out
+
+
+def breakthrough_params(boxes: list[_Box], *, gate: float, noise_N: float, n_confirm: int, drop_min_N: float,
+                        revert_window_s: float, corruption_range_N: float) -> np.ndarray:
+    """The parameter record (``P_*`` of :mod:`telesurg.predict._ped_kernel`) of the breakthrough rule.
+
+    Read by :func:`~telesurg.predict._ped_kernel.judge_axial` in PED's force
+    tick and in the gated filter with breakthrough acceptance; ``gate`` and
+    ``noise_N`` are the acceptance gate (standard deviations) and the
+    sensor's spread (newtons).
+    """
+    from . import _ped_kernel as pk
+
+    p = np.zeros(pk.P_BOX + pk.BOX * len(boxes))
+    p[[pk.P_GATE, pk.P_NOISE, pk.P_NCONF, pk.P_DROP, pk.P_REVERT, pk.P_RANGE]] = (
+        gate, noise_N, n_confirm, drop_min_N, revert_window_s, corruption_range_N)
+    p[[pk.P_EPS0, pk.P_EPS1, pk.P_MIN_RISE, pk.P_RATE_W, pk.P_NBOX]] = (
+        *_EPS_PRIOR, _MIN_RISE_N, _RATE_WEIGHT, len(boxes))
+    for k, box in enumerate(boxes):
+        p[pk.P_BOX + pk.BOX * k : pk.P_BOX + pk.BOX * (k + 1)] = np.concatenate([box.lo, box.hi, box.centre, box.sd])
+    return p
 
 
 #: Beta prior (rejected, accepted) of the corruption rate of the axial force.

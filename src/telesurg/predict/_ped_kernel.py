@@ -24,9 +24,33 @@ import numpy as np
 from numba import njit
 
 from telesurg.model._kernels import gmr_at
-from telesurg.predict._kalman_kernel import H_M, L_ACC, L_PPR, L_XPR, kalman_tick
+from telesurg.predict._kalman_kernel import (
+    A_JUMP,
+    A_NONE,
+    H_M,
+    L_ACC,
+    L_COUNT,
+    L_NJUMP,
+    L_P,
+    L_PPR,
+    L_R,
+    L_REINIT,
+    L_TACC,
+    L_X,
+    L_XPR,
+    kalman_tick,
+)
 
-__all__ = ["is_consistent", "ped_force_run", "ped_force_step", "ped_position_run", "ped_position_step"]
+__all__ = [
+    "gated_breakthrough_run",
+    "gated_breakthrough_step",
+    "is_consistent",
+    "judge_axial",
+    "ped_force_run",
+    "ped_force_step",
+    "ped_position_run",
+    "ped_position_step",
+]
 
 MAX_ABS = 1e100  # as telesurg.predict._base.MAX_ABS (literal: numba freezes a global into the cached code)
 
@@ -133,6 +157,42 @@ def _breakthrough(p, depth_mm, force_before_N, fz_N, dt_s, rate, n_received, n_r
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
+def judge_axial(s, cand_at, alt_at, p, depth_mm, fz_before_N, fz_N, t, dt_s, rate, n_received, n_rejected,
+                sd_N):  # pragma: no cover - compiled
+    """Is a gated-away axial sample a breakthrough, or the return from a false one?  (True: accept it.)
+
+    A fall of at least ``drop_min`` from ``fz_before_N`` is weighed by
+    :func:`_breakthrough`; a candidate inside a layer's box is accepted when
+    the next sample agrees with it (``s[cand_at:cand_at+3]`` holds the
+    candidate's flag, value and tolerance).  An accepted drop keeps the level
+    before it as the other hypothesis for the revert window
+    (``s[alt_at:alt_at+2]``: level, until when): a sample back within
+    ``gate * sd_N`` of it is accepted (the drop was a corruption).  The one
+    rule of PED's force predictor and of the gated filter with PED's
+    breakthrough acceptance (:func:`gated_breakthrough_tick`).
+    """
+    if fz_before_N - fz_N >= p[P_DROP]:
+        verdict, tol = _breakthrough(p, depth_mm, fz_before_N, fz_N, dt_s, rate, n_received, n_rejected)
+        if verdict == CANDIDATE and s[cand_at] != 0.0 and abs(fz_N - s[cand_at + 1]) <= s[cand_at + 2]:
+            verdict = ACCEPT  # the second sample of a drop inside a layer's box agrees with the first
+        if verdict == CANDIDATE:
+            s[cand_at] = 1.0
+            s[cand_at + 1] = fz_N
+            s[cand_at + 2] = tol
+        else:
+            s[cand_at] = 0.0
+        if verdict == ACCEPT:  # keep the level before the drop as the other hypothesis for a while
+            s[alt_at] = fz_before_N
+            s[alt_at + 1] = t + p[P_REVERT]
+            return True
+        return False
+    if t <= s[alt_at + 1] and abs(fz_N - s[alt_at]) <= p[P_GATE] * sd_N:
+        s[alt_at + 1] = -np.inf  # samples resume at the level before an accepted drop: the drop was a corruption
+        return True
+    return False
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
 def _confirmed(s, j, nc, v, tol):  # pragma: no cover - compiled
     """Append ``v`` to field ``j``'s window of rejected values; do its ``nc`` values agree with their mean?"""
     w = F_PEND + j * nc
@@ -207,24 +267,9 @@ def ped_force_tick(s, p, gmr, layout, t, depth, arrived, y):  # pragma: no cover
         if -MAX_ABS <= v <= MAX_ABS:
             sd = math.sqrt(s[F_GMR + 3 + 4 * j] + noise2)
             ok = abs(v - pred) <= gate * sd
-            fz_before = s[F_F + 2]
-            if not ok and j == 2 and fz_before - v >= drop:
-                verdict, tol = _breakthrough(p, z, fz_before, v, t - s[F_T_FZ], s[F_RATE], s[F_NREC], s[F_NREJ])
-                if verdict == CANDIDATE and s[F_HAS_CAND] != 0.0 and abs(v - s[F_CAND_V]) <= s[F_CAND_TOL]:
-                    verdict = ACCEPT  # the second sample of a drop inside a layer's box agrees with the first
-                if verdict == CANDIDATE:
-                    s[F_HAS_CAND] = 1.0
-                    s[F_CAND_V] = v
-                    s[F_CAND_TOL] = tol
-                else:
-                    s[F_HAS_CAND] = 0.0
-                ok = verdict == ACCEPT
-                if ok:  # keep the level before the drop as the other hypothesis for a while
-                    s[F_ALT_FZ] = fz_before
-                    s[F_ALT_UNTIL] = t + p[P_REVERT]
-            elif not ok and j == 2 and t <= s[F_ALT_UNTIL] and abs(v - s[F_ALT_FZ]) <= gate * sd:
-                ok = True  # samples resume at the level before an accepted drop: the drop was a corruption
-                s[F_ALT_UNTIL] = -np.inf
+            if not ok and j == 2:
+                ok = judge_axial(s, F_HAS_CAND, F_ALT_FZ, p, z, s[F_F + 2], v, t, t - s[F_T_FZ], s[F_RATE],
+                                 s[F_NREC], s[F_NREJ], sd)
             if not ok:
                 ok = _confirmed(s, j, nc, v, gate * noise * math.sqrt(2.0))
         if j == 2:
@@ -263,6 +308,103 @@ def ped_force_run(s, p, gmr, layout, received, arrived, t, depth, out):  # pragm
         ped_force_tick(s, p, gmr, layout, t[i], depth[i], arrived[i], received[i])
         for j in range(3):
             out[i, j] = s[F_OUT + j]
+
+
+# --- the gated filter with PED's breakthrough acceptance (an ablation: no GMR) --------------------
+# State record: the current depth, axial samples received and rejected, the time of the last
+# accepted axial sample, a candidate drop (flag, value, tolerance), the level before an accepted
+# drop and until when a return to it is accepted, the last output and accepted flags.
+B_Z = 0
+B_NREC = 1
+B_NREJ = 2
+B_T_FZ = 3
+B_HAS_CAND = 4
+B_ALT_FZ = 7
+B_OUT = 9
+B_ACC = 12
+B_SIZE = 15
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def gated_breakthrough_tick(s, p, hdr, lanes, t, depth, arrived, y):  # pragma: no cover - compiled
+    """One tick of the gated filter whose axial gate also passes the experts' breakthroughs.
+
+    The filter (:func:`kalman_tick`) judges and tracks every field.  An axial
+    sample it gates away is then judged by :func:`judge_axial` (PED's rule:
+    the layers' breakthrough boxes, the candidate, the revert window), with
+    the filter's predicted axial velocity as the force rate and its
+    predictive standard deviation; an accepted one re-initialises the axial
+    lane at the sample (position variance ``r``, velocity 0 with the prior
+    variance times ``reinit_scale``, no cross-covariance) and is rendered.
+
+    Parameters
+    ----------
+    s, p : float64 state (``B_*``) and parameters (``P_*``: the gate and
+        noise are the filter's gate and ``sqrt(r)`` of the axial lane).
+    hdr, lanes : the filter's header and lanes, updated in place.
+    t : tick time, seconds.
+    depth : the depth known now, mm (NaN: unchanged).
+    arrived : a sample arrived.
+    y : (3,) the sample, NaN everywhere when nothing arrived.
+    """
+    if math.isfinite(depth):
+        s[B_Z] = depth
+    fz_before = s[B_OUT + 2]
+    n_acc = kalman_tick(hdr, lanes, t, y, s, B_OUT)
+    if not arrived:
+        for a in range(3):
+            s[B_ACC + a] = 0.0
+        return n_acc
+    v = y[2]
+    if -MAX_ABS <= v <= MAX_ABS and lanes[2, L_ACC] == A_NONE:
+        sd = math.sqrt(lanes[2, L_PPR] + lanes[2, L_R])
+        if judge_axial(s, B_HAS_CAND, B_ALT_FZ, p, s[B_Z], fz_before, v, t, t - s[B_T_FZ], lanes[2, L_XPR + 1],
+                       s[B_NREC], s[B_NREJ], sd):
+            m = int(hdr[H_M])
+            for j in range(m):
+                lanes[2, L_X + j] = v if j == 0 else 0.0
+            d11 = 2 if m == 2 else 3
+            pvv = lanes[2, L_P + d11] * lanes[2, L_REINIT]
+            paa = lanes[2, L_P + 5] * lanes[2, L_REINIT] if m == 3 else 0.0
+            for j in range(m * (m + 1) // 2):
+                lanes[2, L_P + j] = 0.0
+            lanes[2, L_P] = lanes[2, L_R]
+            lanes[2, L_P + d11] = pvv
+            if m == 3:
+                lanes[2, L_P + 5] = paa
+            lanes[2, L_ACC] = A_JUMP
+            lanes[2, L_TACC] = t
+            lanes[2, L_COUNT] = 0.0
+            lanes[2, L_NJUMP] += 1.0
+            s[B_OUT + 2] = v
+            n_acc += 1
+    s[B_NREC] += 1.0
+    if lanes[2, L_ACC] == A_NONE:
+        s[B_NREJ] += 1.0
+    else:
+        s[B_T_FZ] = t
+        s[B_HAS_CAND] = 0.0
+    for a in range(3):
+        s[B_ACC + a] = 1.0 if lanes[a, L_ACC] != A_NONE else 0.0
+    return n_acc
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def gated_breakthrough_step(s, p, hdr, lanes, t, depth, arrived, y):  # pragma: no cover - compiled
+    """:func:`gated_breakthrough_tick` as ``step`` calls it (one dispatch per tick)."""
+    return gated_breakthrough_tick(s, p, hdr, lanes, t, depth, arrived, y)
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def gated_breakthrough_run(s, p, hdr, lanes, received, arrived, t, depth, out):  # pragma: no cover - compiled
+    """:func:`gated_breakthrough_tick` for every tick of a stream: ``received`` (n, 3), ``out`` (n, 3)."""
+    y = np.empty(3)
+    for i in range(t.shape[0]):
+        for a in range(3):
+            y[a] = received[i, a] if arrived[i] else np.nan
+        gated_breakthrough_tick(s, p, hdr, lanes, t[i], depth[i], arrived[i], y)
+        for a in range(3):
+            out[i, a] = s[B_OUT + a]
 
 
 # --- the position predictor -----------------------------------------------------------------
