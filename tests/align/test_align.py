@@ -57,19 +57,52 @@ def test_retractions_are_handled_and_counted() -> None:
     assert np.all(np.isfinite(r.force_N))
 
 
-def test_spatial_alignment_and_deviation() -> None:
+def test_spatial_alignment_recovers_known_lateral_offsets() -> None:
+    """Three insertions with known lateral drifts (mm per mm of depth) and different depth ranges: the
+    lateral position relative to the entry point, the mean trajectory over the demos that reach each depth
+    and each demo's deviation from it are the known lines."""
     rng = np.random.default_rng(2)
-    slopes = [(0.05, -0.02), (0.10, 0.0), (0.0, -0.04)]
-    demos = [make_demo(str(i), rng, skin_z_mm=2.0 * i, lateral_mm_per_mm=s) for i, s in enumerate(slopes)]
+    slopes = np.array([(0.05, -0.02), (0.10, 0.0), (0.0, -0.04)])
+    speeds = (8.0, 7.0, 6.0)  # 7 s each: 46, 39 and 32 mm past the skin
+    demos = [make_demo(str(i), rng, skin_z_mm=2.0 * i, speed_mm_per_s=v, lateral_mm_per_mm=tuple(s))
+             for i, (s, v) in enumerate(zip(slopes, speeds, strict=True))]
     al = align_demos(demos, grid_step_mm=0.5)
+    sizes = np.array([a.depth_mm.size for a in al.demos])
+    assert sizes[0] > sizes[1] > sizes[2]  # the mean changes where the shallower demos end
+    k = np.arange(sizes.max())
+    reach = sizes[None, :] > k[:, None]  # (depth index, demo): demo reaches that depth
+    mean_slope = (reach @ slopes) / reach.sum(axis=1)[:, None]
+    # Tolerance: the contact is found within 6 samples (test above), 0.05 mm of depth at 8 mm/s, which moves
+    # a lateral line of slope <= 0.1 mm/mm by <= 0.005 mm; a deviation is the difference of two such.
+    np.testing.assert_allclose(al.mean_lateral_mm, mean_slope * al.depth_grid_mm[:, None], atol=0.005)
     for a, s in zip(al.demos, slopes, strict=True):
-        # lateral position is relative to the entry point and grows with depth
-        np.testing.assert_allclose(a.lateral_mm[:, 0], s[0] * a.depth_mm, atol=0.05)
-    # deviations from the mean trajectory average to zero where all demos are present
-    m = min(a.depth_mm.size for a in al.demos)
-    mean_dev = np.mean([a.deviation_mm[:m] for a in al.demos], axis=0)
-    np.testing.assert_allclose(mean_dev, 0.0, atol=1e-9)
-    assert al.stacked("deviation").shape[1] == 3
+        d = a.depth_mm[:, None]
+        np.testing.assert_allclose(a.lateral_mm, s * d, atol=0.005)
+        np.testing.assert_allclose(a.deviation_mm, (s - mean_slope[: d.size]) * d, atol=0.01)
+    np.testing.assert_array_equal(al.stacked("deviation")[:, :2], np.vstack([a.deviation_mm for a in al.demos]))
+
+
+def test_dtw_aligns_time_warped_copies_onto_the_reference() -> None:
+    """Copies of one smooth profile under different monotone warps and lengths: every copy warped onto the
+    reference coincides with the reference, to within one sample's change of the profile (DTW matches
+    samples, it does not interpolate between them); so does the template."""
+    def profile(u: np.ndarray) -> np.ndarray:
+        return 10.0 * u + 8.0 * np.exp(-0.5 * ((u - 0.6) / 0.08) ** 2) + 3.0 * np.sin(6.0 * u)
+
+    copies = [profile(np.linspace(0.0, 1.0, n) ** a) for n, a in ((300, 0.85), (350, 1.0), (400, 1.2))]
+    res = dtw_align(copies, band_fraction=0.1)
+    ref = copies[res.reference]
+    one_sample = max(float(np.max(np.abs(np.diff(c)))) for c in copies)
+    for i, c in enumerate(copies):
+        assert res.aligned[i].shape == ref.shape
+        assert np.max(np.abs(res.aligned[i] - ref)) <= one_sample, i
+        path = res.paths[i]
+        assert np.all(np.diff(path, axis=0) >= 0) and tuple(path[0]) == (0, 0)
+        assert tuple(path[-1]) == (c.size - 1, ref.size - 1)
+    assert np.max(np.abs(res.template - ref)) <= one_sample
+    # without warping (each copy stretched linearly onto the reference's length) the copies do not coincide
+    stretched = [np.interp(np.linspace(0, 1, ref.size), np.linspace(0, 1, c.size), c) for c in copies]
+    assert max(np.max(np.abs(s - ref)) for s in stretched) > 5.0 * one_sample
 
 
 def test_punctures_detected_at_their_depth() -> None:
