@@ -84,9 +84,12 @@ def ahead_predictor(name: str, model: ExpertModel | None, slope_params: Mapping[
 
 
 def _protocol(config: DelayConfig, base_seed: int) -> Protocol:
-    """The delay sweep's protocol, force stream only; the tuned baselines are not scored (smoke grids)."""
-    return replace(config.protocol(base_seed), predictors=("hold", "ekf_gated", "ped"), streams=("force",),
-                   tuning="smoke")
+    """The delay sweep's protocol, force stream only.
+
+    Its seeds, streams and channels are the sweep's; no tuned baseline is scored here (``hold`` and PED's
+    force predictor are untuned), so the protocol tunes only its reference, on the smoke grid.
+    """
+    return replace(config.protocol(base_seed), predictors=("hold", "ekf_gated"), streams=("force",), tuning="smoke")
 
 
 @dataclass(frozen=True)
