@@ -1,4 +1,4 @@
-"""``telesurg experiment transmission|delay|assistance`` and ``telesurg replay``.
+"""``telesurg experiment transmission|ablation|delay|assistance`` and ``telesurg replay``.
 
 Registered on the main app by :func:`register_experiment_commands`.  Bad input raises
 :class:`~telesurg.errors.ConfigError` / ``DataError``: one ``error: …`` line and exit status 2.
@@ -169,6 +169,14 @@ def _delay_parts() -> tuple[Any, ...]:
     return run_delay, delay_section, DelayConfig, quick_cfg, DelayConfig.smoke
 
 
+def _ablation_parts() -> tuple[Any, ...]:
+    from telesurg.experiments import TransmissionConfig, ablation_config, run_transmission
+    from telesurg.report import ablation_section
+
+    return (run_transmission, ablation_section, ablation_config, lambda: ablation_config(TransmissionConfig.quick()),
+            lambda: ablation_config(TransmissionConfig.smoke()))
+
+
 def _fmt(x: Any) -> str:
     if x is None:
         return "–"
@@ -223,6 +231,20 @@ def _print_delay(summary: dict[str, Any]) -> None:
 _sweep_command("transmission", "telesurg: transmission experiment",
                "Experiment 1 (Fig. 7): transmission errors and packet loss, PED against every baseline.",
                _transmission_parts, _print_transmission)
+def _print_ablation(summary: dict[str, Any]) -> None:
+    from rich.table import Table
+
+    preds = summary["predictors"]
+    t = Table("loss model", "mode", *preds, title="force RMS (N), mean over seeds")
+    for c in summary["cells"]:
+        t.add_row(c["loss_model"], c["mode"], *[_fmt(c["force_rms_N"][p]["mean"]) for p in preds])
+    Console().print(t)
+    _err.print(f"wrote {summary['files']['json']} and {summary['files']['report']}")
+
+
+_sweep_command("ablation", "telesurg: ablations of PED",
+               "What the expert model adds: Experiment 1's force stream with PED's ablations, every loss model.",
+               _ablation_parts, _print_ablation)
 _sweep_command("delay", "telesurg: delay sweep",
                "Beyond the paper: one-way delay {0, 20, 50, 100, 200} ms with jitter at 10% loss.",
                _delay_parts, _print_delay)

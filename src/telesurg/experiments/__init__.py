@@ -11,13 +11,14 @@ any executor.  The modules, protocols and statistics: ``docs/experiments.md``.
 from telesurg.experiments import _delay as delay  # noqa: F401 - namespace (a module: not in __all__)
 from telesurg.experiments import _novice_study as assistance  # noqa: F401 - namespace (a module: not in __all__)
 from telesurg.experiments import _transmission as transmission  # noqa: F401 - namespace
+from telesurg.experiments._ablation import ABLATION_LABELS, ablation_config, ablation_rows, ablation_verdicts
 from telesurg.experiments._cell import Cell
 from telesurg.experiments._delay import DelayConfig, DelayResult
 from telesurg.experiments._delay import run as run_delay
 from telesurg.experiments._exec import DaskExecutor, Executor, ProcessExecutor, SerialExecutor, make_executor
 from telesurg.experiments._novice_study import AssistanceConfig, StudyPlan, plan_study
 from telesurg.experiments._novice_study import run as run_assistance
-from telesurg.experiments._predictors import PREDICTORS, REFERENCE
+from telesurg.experiments._predictors import ABLATIONS, KNOWN, PREDICTORS, REFERENCE
 from telesurg.experiments._replay import REPLAY_PARAMS, replay, replay_cell
 from telesurg.experiments._stats import (
     KruskalWallisResult,
@@ -33,6 +34,12 @@ from telesurg.experiments._transmission import PAPER_AVERAGE_CASE, TransmissionC
 from telesurg.experiments._transmission import run as run_transmission
 
 __all__ = [
+    "ABLATIONS",
+    "ABLATION_LABELS",
+    "KNOWN",
+    "ablation_config",
+    "ablation_rows",
+    "ablation_verdicts",
     "AssistanceConfig",
     "AssistanceResult",
     "KruskalWallisResult",

@@ -8,9 +8,11 @@ from collections.abc import Sequence
 import numpy as np
 from numpy.lib.stride_tricks import sliding_window_view
 
+from telesurg.channel import ImpairedStream
 from telesurg.experiments._streams import Breakthrough
 
-__all__ = ["breakthrough_delays", "drop_threshold_N", "false_drops", "puncture_mask", "puncture_rms", "rms"]
+__all__ = ["breakthrough_delays", "drop_threshold_N", "false_drops", "gap_mask", "puncture_mask", "puncture_rms",
+           "rms"]
 
 #: Samples over which a fall counts as one drop (as in :func:`telesurg.align.detect_punctures`).
 DROP_WINDOW = 5
@@ -34,8 +36,13 @@ def puncture_mask(n: int, breakthroughs: Sequence[Breakthrough], half_width: int
     return mask
 
 
+def gap_mask(imp: ImpairedStream) -> np.ndarray:
+    """Boolean mask, shape (n,), of the ticks without a usable sample: lost, or arrived corrupted."""
+    return ~np.asarray(imp.arrived, dtype=bool) | np.asarray(imp.corrupted, dtype=bool)
+
+
 def puncture_rms(rec: np.ndarray, truth: np.ndarray, mask: np.ndarray) -> float:
-    """:func:`rms` over the ticks of ``mask`` (:func:`puncture_mask`); NaN when it is empty (no breakthrough)."""
+    """:func:`rms` over the ticks of ``mask`` (:func:`puncture_mask`, :func:`gap_mask`); NaN when it is empty."""
     if not mask.any():
         return math.nan
     return rms(rec[mask], truth[mask])

@@ -13,6 +13,8 @@ from typing import Any
 from telesurg.errors import ConfigError
 from telesurg.model import ExpertModel
 from telesurg.predict import (
+    DepthResidualPredictor,
+    GatedBreakthroughPredictor,
     GatedKalmanPredictor,
     HoldPredictor,
     KalmanPredictor,
@@ -23,17 +25,29 @@ from telesurg.predict import (
 )
 
 __all__ = [
+    "ABLATIONS",
+    "FORCE_ONLY",
+    "KNOWN",
     "PAPER_EKF",
     "PREDICTORS",
     "REFERENCE",
     "TUNED",
     "build_predictor",
+    "ped_force_factory",
     "ped_position_factory",
     "tuning_factory",
+    "uses_aux",
 ]
 
 #: Every predictor, in table order.
 PREDICTORS: tuple[str, ...] = ("hold", "linear", "ekf", "ekf_ca", "ekf_gated", "ped")
+#: The ablations of PED's force predictor (issue 12), in table order: the gated filter, + PED's breakthrough
+#: rule, a non-expert depth regression under the gated filter, PED without the depth, PED.
+ABLATIONS: tuple[str, ...] = ("ekf_gated", "ekf_gated_bt", "depth_gated", "ped_nodepth", "ped")
+#: Predictors of the force stream only (they read the master's depth).
+FORCE_ONLY: tuple[str, ...] = ("ekf_gated_bt", "depth_gated", "ped_nodepth")
+#: Every name the registry builds.
+KNOWN: tuple[str, ...] = PREDICTORS + FORCE_ONLY
 #: The strong baseline every paired difference is taken against.
 REFERENCE = "ekf_gated"
 #: The paper-style baseline of the average-case comparison.
@@ -45,23 +59,43 @@ _BASELINES: dict[str, tuple[type[Predictor], dict[str, Any]]] = {
     "ekf": (KalmanPredictor, {"model": "cv"}),
     "ekf_ca": (KalmanPredictor, {"model": "ca"}),
     "ekf_gated": (GatedKalmanPredictor, {"model": "cv"}),
+    "ekf_gated_bt": (GatedBreakthroughPredictor, {"model": "cv"}),
+    "depth_gated": (DepthResidualPredictor, {"model": "cv"}),
 }
 #: The baselines whose parameters are tuned on training streams, in tuning order.
 TUNED: tuple[str, ...] = tuple(_BASELINES)
 
 
-def tuning_factory(name: str) -> Callable[..., Predictor]:
+def uses_aux(name: str) -> bool:
+    """Does predictor ``name`` read the receiver's side information (``aux``: the depth, the slave's force)?"""
+    return name == "ped" or name in FORCE_ONLY
+
+
+def tuning_factory(name: str, model: ExpertModel | None = None) -> Callable[..., Predictor]:
     """``factory(**params) -> Predictor``: baseline ``name``'s class with its fixed arguments.
+
+    ``model`` is the seed's expert model, whose training breakthroughs ``ekf_gated_bt`` reads.
 
     Raises
     ------
     ConfigError
-        If ``name`` is not one of :data:`TUNED`.
+        If ``name`` is not one of :data:`TUNED`, or ``ekf_gated_bt`` has no model.
     """
     if name not in _BASELINES:
         raise ConfigError(f"no tuning for predictor {name!r}; tuned baselines: {TUNED}")
     cls, fixed = _BASELINES[name]
+    if name == "ekf_gated_bt":
+        if model is None:
+            raise ConfigError("ekf_gated_bt needs the expert model (its training breakthroughs)")
+        fixed = {**fixed, "expert": model}
     return functools.partial(cls, **fixed) if fixed else cls
+
+
+def ped_force_factory(model: ExpertModel, name: str = "ped") -> Callable[..., Predictor]:
+    """``factory(**params)``: PED's force predictor (``"ped_nodepth"``: without the master's depth)."""
+    if name not in ("ped", "ped_nodepth"):
+        raise ConfigError(f"no PED force predictor named {name!r}")
+    return functools.partial(PEDForcePredictor, model, use_depth=name == "ped")
 
 
 def ped_position_factory(model: ExpertModel, gated_params: Mapping[str, Any]) -> Callable[..., Predictor]:
@@ -90,13 +124,15 @@ def build_predictor(name: str, kind: str, params: Mapping[str, Mapping[str, Any]
     ConfigError
         On an unknown name.
     """
+    if name in FORCE_ONLY and kind != "force":
+        raise ConfigError(f"predictor {name!r} reconstructs the force stream only, not {kind!r}")
+    tuned = dict(params.get(name, {}).get("params", {}))
     if name == "hold":
         return HoldPredictor()
     if name in _BASELINES:
-        return tuning_factory(name)(**dict(params.get(name, {}).get("params", {})))
-    if name == "ped":
+        return tuning_factory(name, model)(**tuned)
+    if name in ("ped", "ped_nodepth"):
         if kind == "force":
-            return PEDForcePredictor(model)
-        factory = ped_position_factory(model, params["ekf_gated"]["params"])
-        return factory(**params.get("ped", {}).get("params", {}))
-    raise ConfigError(f"unknown predictor {name!r}; known: {PREDICTORS}")
+            return ped_force_factory(model, name)(**tuned)
+        return ped_position_factory(model, params["ekf_gated"]["params"])(**tuned)
+    raise ConfigError(f"unknown predictor {name!r}; known: {KNOWN}")

@@ -17,7 +17,7 @@ from telesurg.errors import ConfigError
 # still use this module's path (telesurg.teleop._live, tests/predict, benchmarks/bench_transmission).
 from telesurg.experiments._cell import MODES, with_handshake
 from telesurg.experiments._grids import GRIDS
-from telesurg.experiments._predictors import PREDICTORS, REFERENCE, build_predictor
+from telesurg.experiments._predictors import FORCE_ONLY, KNOWN, PREDICTORS, REFERENCE, build_predictor
 from telesurg.experiments._streams import STREAM_KINDS
 
 __all__ = ["OPERATORS", "Protocol", "build_predictor", "stream_rng", "with_handshake"]
@@ -43,8 +43,10 @@ class Protocol:
     kmax : int, default 10
         Largest K of the expert model's BIC sweep.
     predictors : tuple of str, default all
-        A selection of :data:`~telesurg.experiments._predictors.PREDICTORS`
-        that includes the reference (paired differences are taken against it).
+        A selection of :data:`~telesurg.experiments._predictors.KNOWN`
+        (default :data:`~telesurg.experiments._predictors.PREDICTORS`; the
+        force-only ablations need ``streams=("force",)``) that includes the
+        reference (paired differences are taken against it).
     operators : tuple of str, default all
         Which held-out trajectories to stream.
     tuning : {"full", "smoke"}, default "full"
@@ -80,7 +82,10 @@ class Protocol:
         """Raise ConfigError on a count out of range, an unknown or repeated name, or no reference predictor."""
         integer("Protocol", "n_demos", self.n_demos, 3)  # hold one out, fit on at least 2
         integer("Protocol", "kmax", self.kmax, 1)
-        _subset("predictors", self.predictors, PREDICTORS)
+        _subset("predictors", self.predictors, KNOWN)
+        force_only = [p for p in self.predictors if p in FORCE_ONLY]
+        if force_only and "position" in self.streams:
+            raise ConfigError(f"predictors {force_only} reconstruct the force stream only: use streams=('force',)")
         if REFERENCE not in self.predictors:
             raise ConfigError(f"predictors must include the reference {REFERENCE!r} (paired differences)")
         _subset("operators", self.operators, OPERATORS)

@@ -6,6 +6,7 @@ rebuilt from a saved result without rerunning anything.
 
 from __future__ import annotations
 
+import json
 import math
 from collections import Counter
 from collections.abc import Mapping, Sequence
@@ -33,6 +34,9 @@ class RawScores:
     ----------
     rms, puncture_rms, false_drops : ndarray, shape (n_seeds, n_cells, n_predictors)
         ``false_drops`` is NaN for the position stream.
+    gap_rms : ndarray, shape (n_seeds, n_cells, n_predictors)
+        RMS over the ticks without a usable sample (lost or corrupted); NaN
+        in results saved before it was scored.
     delay_samples : list of ndarray, each (n_cells, n_predictors, n_breakthroughs of that seed)
         Breakthrough rendering delay in samples (``inf`` = not shown within the cap).
     realised_loss, realised_error : ndarray, shape (n_seeds, n_cells)
@@ -48,6 +52,7 @@ class RawScores:
     realised_error: np.ndarray
     n_samples: list[int]
     period_s: float
+    gap_rms: np.ndarray | None = None
 
     def to_dict(self) -> dict[str, Any]:
         """The attributes as JSON-ready nested lists, non-finite numbers as ``None`` (a ``None`` delay: never shown)."""
@@ -56,6 +61,7 @@ class RawScores:
             "false_drops": _nested(self.false_drops), "delay_samples": [_nested(d) for d in self.delay_samples],
             "realised_loss": _nested(self.realised_loss), "realised_error": _nested(self.realised_error),
             "n_samples": list(self.n_samples), "period_s": self.period_s,
+            **({} if self.gap_rms is None else {"gap_rms": _nested(self.gap_rms)}),
         }
 
     @classmethod
@@ -75,6 +81,7 @@ class RawScores:
                 realised_loss=_array(d["realised_loss"], math.nan),
                 realised_error=_array(d["realised_error"], math.nan),
                 n_samples=[int(n) for n in d["n_samples"]], period_s=float(d["period_s"]),
+                gap_rms=_array(d["gap_rms"], math.nan) if "gap_rms" in d else None,
             )
         except (KeyError, TypeError, ValueError) as exc:
             raise ConfigError(f"saved result: malformed raw scores ({exc})") from None
@@ -113,6 +120,7 @@ def collect(outputs: Sequence[CellsOutput], n_seeds: int, period_s: float) -> Ra
         realised_loss=np.stack([o.realised_loss for o in outs]),
         realised_error=np.stack([o.realised_error for o in outs]),
         n_samples=[o.n_samples for o in outs], period_s=period_s,
+        gap_rms=np.stack([o.gap_rms for o in outs]),
     )
 
 
@@ -155,7 +163,8 @@ def summarise_cell(
     dict
         The cell's fields, then per stream kind ``<kind>_rms_<unit>`` (mean and
         CI per predictor), ``<kind>_diff_vs_<reference>_<unit>`` (paired
-        differences), the same two for the puncture windows, and for the
+        differences), the same two for the puncture windows and for the
+        gaps (ticks without a usable sample), and for the
         force stream ``breakthrough_delay_ms`` and ``false_drops_per_stream``;
         last, the realised loss and error rates.
     """
@@ -172,6 +181,11 @@ def summarise_cell(
         out[f"{kind}_puncture_rms_{u}"] = {p: _mean(pr[:, j]) for j, p in enumerate(predictors)}
         out[f"{kind}_puncture_diff_vs_{REFERENCE}_{u}"] = {
             p: _diff(pr[:, j], pr[:, ref]) for j, p in enumerate(predictors) if j != ref}
+        if scores.gap_rms is not None:
+            gr = scores.gap_rms[:, c, :]
+            out[f"{kind}_gap_rms_{u}"] = {p: _mean(gr[:, j]) for j, p in enumerate(predictors)}
+            out[f"{kind}_gap_diff_vs_{REFERENCE}_{u}"] = {
+                p: _diff(gr[:, j], gr[:, ref]) for j, p in enumerate(predictors) if j != ref}
         realised[kind] = {"loss": float(np.nanmean(scores.realised_loss[:, c])),
                           "error": _nan_none(float(np.nanmean(scores.realised_error[:, c])))}
         if kind == "force":
@@ -218,9 +232,9 @@ def tuned_summary(tuned: Sequence[Mapping[str, Any]]) -> dict[str, Any]:
     for modes in out.values():
         for preds in modes.values():
             for slot in preds.values():
-                counts = Counter(tuple(sorted(p.items(), key=lambda kv: kv[0])) for p in slot["per_seed"])
+                counts = Counter(json.dumps(p, sort_keys=True) for p in slot["per_seed"])  # list values too
                 best, n = counts.most_common(1)[0]
-                slot["most_common"] = dict(best)
+                slot["most_common"] = json.loads(best)
                 slot["most_common_seeds"] = n
     return out
 

@@ -16,7 +16,7 @@ from threadpoolctl import threadpool_limits
 from telesurg.channel import ImpairedStream, impair
 from telesurg.experiments import _metrics as metrics
 from telesurg.experiments._cell import Cell, parse_loss_model, with_handshake
-from telesurg.experiments._predictors import build_predictor
+from telesurg.experiments._predictors import build_predictor, uses_aux
 from telesurg.experiments._protocol import OPERATORS, Protocol, stream_rng
 from telesurg.experiments._streams import STREAM_KINDS, Stream
 from telesurg.model import ExpertModel, model_from_dict
@@ -75,6 +75,7 @@ class CellsOutput:
     realised_error: np.ndarray
     n_samples: int
     seconds: dict[str, float] = field(default_factory=dict)
+    gap_rms: np.ndarray = field(default_factory=lambda: np.zeros((0, 0)))
 
 
 def run_cells(task: CellsTask) -> CellsOutput:
@@ -110,7 +111,7 @@ def _reconstruct(task: CellsTask, name: str, model: ExpertModel, imps: list[Impa
         pred = build_predictor(name, task.kind, task.tuned[mode], model)
         # the compiled kernels, bit-identical to run_stream
         recs_mode = run_batch(pred, [imps[c] for c in idx], s.t_s, max_lanes=_MAX_LANES,
-                              aux=[s.aux] * len(idx) if name == "ped" else None)
+                              aux=[s.aux] * len(idx) if uses_aux(name) else None)
         for c, rec in zip(idx, recs_mode, strict=True):
             out[c] = rec
     return out
@@ -136,13 +137,16 @@ def _run_cells(task: CellsTask) -> CellsOutput:
     nb = len(s.breakthroughs)
     rms = np.empty((nc, npred))
     prms = np.empty((nc, npred))
+    grms = np.empty((nc, npred))
     fdrops = np.full((nc, npred), np.nan)
     delays = np.full((nc, npred, nb), np.nan)
     for c in range(nc):
+        gaps = metrics.gap_mask(imps[c])
         for j, name in enumerate(pr.predictors):
             rec = recs[name][c]
             rms[c, j] = metrics.rms(rec, s.truth)
             prms[c, j] = metrics.puncture_rms(rec, s.truth, mask)
+            grms[c, j] = metrics.puncture_rms(rec, s.truth, gaps)
             if task.kind == "force":
                 fdrops[c, j] = metrics.false_drops(rec[:, 2], s.truth[:, 2], task.drop_threshold_N)
                 delays[c, j] = metrics.breakthrough_delays(rec[:, 2], s.breakthroughs, cap)
@@ -151,5 +155,5 @@ def _run_cells(task: CellsTask) -> CellsOutput:
         false_drops=fdrops, delay_samples=delays,
         realised_loss=np.array([i.stats.loss_rate for i in imps]),
         realised_error=np.array([i.stats.error_rate for i in imps]),
-        n_samples=n, seconds=seconds,
+        n_samples=n, seconds=seconds, gap_rms=grms,
     )

@@ -22,6 +22,14 @@ Baselines (fields independent, no expert model):
 * :class:`GatedKalmanPredictor` -- the same filter with innovation gating,
   jump recovery and gap inflation: the strong baseline.
 
+Ablations of PED's force predictor (what its parts add, ``docs/predictors.md``):
+
+* :class:`GatedBreakthroughPredictor` -- the gated filter with PED's
+  breakthrough rule (the training breakthroughs, no mixture);
+* :class:`DepthResidualPredictor` -- the gated filter on the residual of a
+  smoothing-spline regression of force on depth (:func:`fit_depth_regression`);
+* ``PEDForcePredictor(use_depth=False)`` -- PED without the master's depth.
+
 :func:`run_stream` feeds an :class:`~telesurg.channel.ImpairedStream` tick by
 tick; :func:`run_batch` gives the same result for many streams at once through
 vectorised kernels (bit for bit); :func:`tune` grid-searches parameters on
@@ -41,7 +49,9 @@ True
 
 from ._ahead import AheadForcePredictor, ahead_aux
 from ._base import MAX_ABS, Predictor
+from ._depth_residual import DepthResidualPredictor, fit_depth_regression
 from ._gated import GatedKalmanPredictor
+from ._gated_breakthrough import GatedBreakthroughPredictor
 from ._kalman import KalmanPredictor, kinematic_transition
 from ._ped_force import PEDForcePredictor
 from ._ped_position import PEDPositionPredictor
@@ -51,6 +61,8 @@ from ._tuning import TunedResult, tune
 
 __all__ = [
     "MAX_ABS",
+    "DepthResidualPredictor",
+    "GatedBreakthroughPredictor",
     "AheadForcePredictor",
     "GatedKalmanPredictor",
     "HoldPredictor",
@@ -61,6 +73,7 @@ __all__ = [
     "Predictor",
     "TunedResult",
     "ahead_aux",
+    "fit_depth_regression",
     "kinematic_transition",
     "rms",
     "rms_per_field",

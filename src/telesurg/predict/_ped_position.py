@@ -12,7 +12,7 @@ from typing import Any
 
 import numpy as np
 
-from telesurg._validation import check_name
+from telesurg._validation import check_name, non_negative, positive
 from telesurg.errors import ConfigError
 from telesurg.model import ExpertModel, PackedGMR
 
@@ -76,6 +76,13 @@ class PEDPositionPredictor(RecordPredictor):
         Keyword arguments of the inner :class:`GatedKalmanPredictor` (e.g. the
         values tuned for the gated baseline, so the two differ only by the
         expert term); its ``name`` is ignored.
+    plunge_s : float, default PLUNGE_S
+        How long after a sensed breakthrough the expert term may act, seconds.
+    consistency_sd : float, default CONSISTENCY_SD
+        Largest mean velocity residual, in expert predictive standard
+        deviations, for which the operator still moves "like the experts".
+    consistency_window_s : float, default CONSISTENCY_WINDOW_S
+        Time constant of that check's averages, seconds.
     expert_weight : float, default 1.0
         Multiplies the expert's precision ``1 / s_e^2`` (0 gives the gated filter).
     name : str, default "ped"
@@ -93,11 +100,17 @@ class PEDPositionPredictor(RecordPredictor):
         *,
         filter_params: Mapping[str, Any] | None = None,
         expert_weight: float = 1.0,
+        plunge_s: float = PLUNGE_S,
+        consistency_sd: float = CONSISTENCY_SD,
+        consistency_window_s: float = CONSISTENCY_WINDOW_S,
         name: str = "ped",
     ) -> None:
         self.model = model
         self.filter_params = filter_params
         self.expert_weight = expert_weight
+        self.plunge_s = plunge_s
+        self.consistency_sd = consistency_sd
+        self.consistency_window_s = consistency_window_s
         self.name = name
 
     def reset(self, y0: np.ndarray, t0_s: float) -> None:
@@ -113,6 +126,9 @@ class PEDPositionPredictor(RecordPredictor):
         w = float(self.expert_weight)
         if not (math.isfinite(w) and w >= 0):
             raise ConfigError(f"{owner}: expert_weight must be a finite number >= 0, got {self.expert_weight!r}")
+        plunge = non_negative(owner, "plunge_s", self.plunge_s)
+        cons_sd = positive(owner, "consistency_sd", self.consistency_sd)
+        cons_window = positive(owner, "consistency_window_s", self.consistency_window_s)
         values, t0 = check_start(owner, y0, t0_s)
         if len(values) != 3:
             raise ConfigError(f"{owner}: the position stream has 3 fields [x, y, z], y0 has {len(values)}")
@@ -131,8 +147,8 @@ class PEDPositionPredictor(RecordPredictor):
         lo_mm, hi_mm = self.model.depth_range_mm_
         p = np.zeros(pk.V_SIZE)
         p[[pk.V_WEIGHT, pk.V_DEPTH_LO, pk.V_DEPTH_HI, pk.V_DROP, pk.V_WINDOW, pk.V_PLUNGE, pk.V_CONS_SD,
-           pk.V_CONS_ALPHA]] = (w, lo_mm, hi_mm, BREAKTHROUGH_DROP_N, BREAKTHROUGH_WINDOW, PLUNGE_S, CONSISTENCY_SD,
-                                1.0 - math.exp(-1e-3 / CONSISTENCY_WINDOW_S))  # per 1 kHz tick
+           pk.V_CONS_ALPHA]] = (w, lo_mm, hi_mm, BREAKTHROUGH_DROP_N, BREAKTHROUGH_WINDOW, plunge, cons_sd,
+                                1.0 - math.exp(-1e-3 / cons_window))  # per 1 kHz tick
         s = np.zeros(pk.position_state_size(BREAKTHROUGH_WINDOW))
         s[pk.Q_ZPRED] = values[2]
         s[pk.Q_T] = t0

@@ -1,5 +1,6 @@
 """Figures (matplotlib) and the HTML report.  A leaf: nothing below imports it."""
 
+from telesurg.report._ablation_report import ablation_section
 from telesurg.report._figures import (
     figure_bic,
     figure_gmm,
@@ -29,6 +30,7 @@ __all__ = [
     "Section",
     "Table",
     "assistance_figures",
+    "ablation_section",
     "assistance_section",
     "delay_figures",
     "delay_section",

@@ -330,7 +330,8 @@ def _tuned_table(tuned: dict[str, Any]) -> Table:
     for kind, modes in tuned.items():
         for mode, ps in modes.items():
             for name, slot in ps.items():
-                params = ", ".join(f"{k}={v:g}" if isinstance(v, float) else f"{k}={v}"
+                params = ", ".join(f"{k}={v:g}" if isinstance(v, float) else
+                                   f"{k}=<table of {len(v)}>" if isinstance(v, list) else f"{k}={v}"
                                    for k, v in slot["most_common"].items())
                 rows.append([kind, mode, name, params, f"{slot['most_common_seeds']}/{len(slot['per_seed'])}"])
     return Table(["stream", "tuned for", "predictor", "most common setting", "seeds"], rows,
