@@ -20,6 +20,7 @@ from telesurg.sim._generate import (
     InsertionTruth,
     default_demonstrations,
     generate_demonstrations,
+    generate_insertions,
     simulate_insertion,
     true_mean_profile,
 )
@@ -54,6 +55,7 @@ __all__ = [
     "TissueParams",
     "default_demonstrations",
     "generate_demonstrations",
+    "generate_insertions",
     "sample_expert",
     "sample_novice",
     "sample_operator",

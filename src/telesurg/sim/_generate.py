@@ -31,6 +31,7 @@ __all__ = [
     "InsertionTruth",
     "simulate_insertion",
     "generate_demonstrations",
+    "generate_insertions",
     "default_demonstrations",
     "true_mean_profile",
 ]
@@ -264,12 +265,32 @@ def generate_demonstrations(n: int, rng: np.random.Generator, *, operator: str =
     >>> demos.ids
     ['1', '2']
     """
+    return generate_insertions(n, rng, operator=operator, rate_hz=rate_hz)[0]
+
+
+def generate_insertions(n: int, rng: np.random.Generator, *, operator: str = "expert",
+                        rate_hz: float = 1000.0) -> tuple[DemoSet, tuple[InsertionTruth, ...]]:
+    """:func:`generate_demonstrations` with what really happened in each insertion (the same draws).
+
+    Returns
+    -------
+    demos : DemoSet
+        Exactly ``generate_demonstrations(n, rng, ...)`` for the same ``rng`` state.
+    truths : tuple of InsertionTruth
+        One per demonstration, in order: noise-free signals and the patient
+        (``tissue``) each was recorded on.
+
+    Raises
+    ------
+    ConfigError
+        For an invalid argument.
+    """
     count = integer("generate_demonstrations", "n", n, 1)
     rng = check_rng("generate_demonstrations", rng)
     rate = _check_rate("generate_demonstrations", rate_hz)
     _check_kind(operator)
-    demos = tuple(simulate_insertion(rng, operator=operator, rate_hz=rate, demo_id=str(i + 1))[0] for i in range(count))
-    return DemoSet(demos, source="synthetic")
+    runs = [simulate_insertion(rng, operator=operator, rate_hz=rate, demo_id=str(i + 1)) for i in range(count)]
+    return DemoSet(tuple(d for d, _ in runs), source="synthetic"), tuple(t for _, t in runs)
 
 
 def default_demonstrations() -> DemoSet:
