@@ -13,6 +13,7 @@ from telesurg.experiments import _novice_study as assistance  # noqa: F401 - nam
 from telesurg.experiments import _transmission as transmission  # noqa: F401 - namespace
 from telesurg.experiments._ablation import ABLATION_LABELS, ablation_config, ablation_rows, ablation_verdicts
 from telesurg.experiments._cell import Cell
+from telesurg.experiments._closed_loop_check import ClosedLoopCheck, run_closed_loop_position
 from telesurg.experiments._delay import DelayConfig, DelayResult
 from telesurg.experiments._delay import run as run_delay
 from telesurg.experiments._exec import DaskExecutor, Executor, ProcessExecutor, SerialExecutor, make_executor
@@ -55,6 +56,7 @@ __all__ = [
     "STREAM_UNITS",
     "Breakthrough",
     "Cell",
+    "ClosedLoopCheck",
     "DaskExecutor",
     "DelayConfig",
     "DelayResult",
@@ -71,6 +73,7 @@ __all__ = [
     "paired_difference",
     "replay",
     "replay_cell",
+    "run_closed_loop_position",
     "run_delay",
     "run_transmission",
     "streams_from_demo",
