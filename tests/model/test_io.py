@@ -31,6 +31,7 @@ def test_round_trip_is_exact(expert_model: ExpertModel, tmp_path: Path) -> None:
     for name, s in expert_model.signals_.items():
         t = loaded.signals_[name]
         assert t.k == s.k and t.bic == s.bic and t.mixture.dims == s.mixture.dims
+        assert t.n_effective == s.n_effective and t.n_effective is not None
         np.testing.assert_array_equal(t.mixture.weights, s.mixture.weights)
         np.testing.assert_array_equal(t.mixture.means, s.mixture.means)
         np.testing.assert_array_equal(t.mixture.covariances, s.mixture.covariances)
@@ -45,6 +46,17 @@ def test_round_trip_is_exact(expert_model: ExpertModel, tmp_path: Path) -> None:
     p2 = tmp_path / "again.json"
     loaded.save(str(p2))
     assert p2.read_bytes() == p.read_bytes()
+
+
+def test_file_without_effective_sizes_loads(expert_model: ExpertModel, tmp_path: Path) -> None:
+    """Files written before ``n_effective`` was saved load, with it unrecorded."""
+    obj = model_to_dict(expert_model)
+    for s in obj["signals"].values():
+        del s["n_effective"]
+    loaded = ExpertModel.load(str(_write(tmp_path / "old.json", _resign(obj))))
+    assert all(s.n_effective is None for s in loaded.signals_.values())
+    assert {n: s.k for n, s in loaded.signals_.items()} == {n: s.k for n, s in expert_model.signals_.items()}
+    assert "n_effective" not in model_to_dict(loaded)["signals"]["force"]
 
 
 def test_truncated_file(expert_model: ExpertModel, tmp_path: Path) -> None:
@@ -85,6 +97,8 @@ def test_wrong_version_and_format(expert_model: ExpertModel, tmp_path: Path) -> 
         (lambda s: s["means"].pop(), "means must have shape"),
         (lambda s: s.__setitem__("dims", ["fx_N", "fy_N", "fz_N", "t_s"]), "ending with 'depth_mm'"),
         (lambda s: s.pop("bic"), "missing key 'bic'"),
+        (lambda s: s.__setitem__("n_effective", s["n_samples"] + 1.0), "n_effective must be in"),
+        (lambda s: s.__setitem__("n_effective", "many"), "'n_effective' must be int or float"),
         (lambda s: s.__setitem__("means", "oops"), "'means' must be list, found str"),
         (lambda s: s.__setitem__("means", [["a", "b", "c", "d"]] * len(s["means"])), "expected numbers"),
     ],

@@ -8,7 +8,7 @@ from telesurg.model._expert import (
     ExpertPrediction,
     SignalModel,
 )
-from telesurg.model._fit import BICFit, effective_sample_size, fit_gmm_bic
+from telesurg.model._fit import BICFit, autocorrelation_time, effective_sample_size, fit_gmm_bic
 from telesurg.model._gmr import GMR, PackedGMR
 from telesurg.model._io import load_model, model_checksum, model_from_dict, model_to_dict, save_model
 from telesurg.model._kernels import warm_up
@@ -25,6 +25,7 @@ __all__ = [
     "QUERY_SIGNALS",
     "SIGNALS",
     "SignalModel",
+    "autocorrelation_time",
     "effective_sample_size",
     "fit_gmm_bic",
     "load_model",

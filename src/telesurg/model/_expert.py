@@ -12,13 +12,17 @@ from numpy.typing import ArrayLike, NDArray
 from telesurg.align import Alignment, align_demos
 from telesurg.data import DemoSet
 from telesurg.errors import ConfigError, NotFittedError
-from telesurg.model._fit import effective_sample_size, fit_gmm_bic
+from telesurg.model._fit import autocorrelation_time, effective_sample_size, fit_gmm_bic
 from telesurg.model._gmr import GMR, PackedGMR
 from telesurg.model._mixture import GaussianMixture
 from telesurg.model._transition import (
     FORCE_STEP_DIMS,
+    PAIRS_PER_DEMO,
     VELOCITY_FORCE_DIMS,
+    force_step_effective_size,
     force_step_samples,
+    spans_after_contact_s,
+    time_residuals,
     velocity_force_samples,
 )
 
@@ -52,9 +56,13 @@ class SignalModel:
     k : int
         Number of components chosen by BIC.
     bic : tuple of float
-        BIC for K = 1..kmax (possibly fewer if too few samples).
+        BIC for K = 1, 2, ... as far as the sweep went (``kmax``, fewer if
+        too few samples or if it stopped early, see ``bic_patience``).
     n_samples : int
         Samples EM and BIC ran on.
+    n_effective : float or None
+        Independent samples the BIC counted them as (None: not recorded, a
+        model file written before it was saved).
     """
 
     name: str
@@ -62,6 +70,7 @@ class SignalModel:
     k: int
     bic: tuple[float, ...]
     n_samples: int
+    n_effective: float | None = None
 
     @property
     def outputs(self) -> tuple[str, ...]:
@@ -95,9 +104,12 @@ class ExpertPrediction:
         return self._pack.unpack(self._out, 2)
 
 
+#: Period at which the force residual's correlation time is measured, seconds (velocity_force's sampling).
+_TIME_STEP_S = 0.02
+
 #: ExpertModel's constructor parameters, in order.
-_PARAMS = ("kmax", "grid_step_mm", "bic_spacing_mm", "n_init", "reg_covar", "contact_force_N", "band_fraction",
-           "random_state")
+_PARAMS = ("kmax", "grid_step_mm", "bic_spacing_mm", "n_init", "bic_patience", "reg_covar", "contact_force_N",
+           "band_fraction", "random_state")
 
 
 class ExpertModel:
@@ -118,20 +130,26 @@ class ExpertModel:
     correlated (a force profile changes over millimetres, not
     milliseconds), so a BIC computed on every sample counts thousands of
     "independent" observations and keeps adding components until ``kmax``.
-    Two separate choices, both explicit parameters:
+    Two separate choices:
 
     * EM runs on each demonstration's advancing front resampled every
       ``grid_step_mm`` of depth (0.5 mm: ~80 points per insertion), so every
       insertion weighs by its depth range, not by how slowly it was done;
       retraction samples are left out (they follow the friction of
       withdrawal, not insertion).
-    * BIC counts one independent observation per ``bic_spacing_mm`` of depth
-      per insertion (2 mm: ~20 per insertion, ~300 for 15):
-      ``BIC = -2 (n_eff / n) log L + p log n_eff``.  This is a choice, not an
-      estimate: 2 mm is about the length of the trocar's pyramidal tip and
-      of the shortest layer (``None`` estimates it from the residuals'
-      autocorrelation).  What the other choices pick on the synthetic data:
-      ``docs/predictors.md``.
+    * BIC counts effectively independent samples,
+      ``BIC = -2 (n_eff / n) log L + p log n_eff``.  By default
+      (``bic_spacing_mm=None``) ``n_eff`` is measured: for a depth-grid group,
+      its samples over the integrated autocorrelation time of its residuals
+      from the set's mean profile (:func:`~telesurg.model.autocorrelation_time`);
+      for ``velocity_force``, the same on its own samples in time
+      (:func:`~telesurg.model._transition.time_residuals`); for
+      ``force_step``, each demonstration's independent force samples in time
+      (its time after contact over the force residual's autocorrelation
+      time), which bound what its pairs can tell
+      (:func:`~telesurg.model._transition.force_step_effective_size`).
+      An explicit ``bic_spacing_mm`` instead counts one independent sample
+      per that much depth of each insertion, for every mixture.
 
     Parameters
     ----------
@@ -139,11 +157,15 @@ class ExpertModel:
         Largest K tried by the BIC sweep.
     grid_step_mm : float, default 0.5
         Depth spacing of the samples EM and BIC run on.
-    bic_spacing_mm : float or None, default 2.0
-        Depth per independent observation in the BIC (see above); ``None``
-        estimates it from the residuals' autocorrelation.
-    n_init : int, default 1
-        EM restarts (k-means initialisations) per K; more restarts cost time linearly.
+    bic_spacing_mm : float or None, default None
+        Depth per independent sample in the BIC (see above); ``None``
+        measures the effective sample size of each mixture from the data.
+    n_init : int, default 3
+        EM restarts (k-means initialisations) per K, the best kept; more
+        restarts cost time linearly.
+    bic_patience : int or None, default 3
+        The sweep stops once BIC has risen for this many consecutive K past
+        its lowest value (``None``: every K up to ``kmax``).
     reg_covar : float, default 1e-6
         Covariance regularisation, relative to each standardised dimension.
     contact_force_N : float, default 1.0
@@ -178,8 +200,9 @@ class ExpertModel:
         *,
         kmax: int = 10,
         grid_step_mm: float = 0.5,
-        bic_spacing_mm: float | None = 2.0,
-        n_init: int = 1,
+        bic_spacing_mm: float | None = None,
+        n_init: int = 3,
+        bic_patience: int | None = 3,
         reg_covar: float = 1e-6,
         contact_force_N: float = 1.0,
         band_fraction: float = 0.1,
@@ -189,6 +212,7 @@ class ExpertModel:
         self.grid_step_mm = grid_step_mm
         self.bic_spacing_mm = bic_spacing_mm
         self.n_init = n_init
+        self.bic_patience = bic_patience
         self.reg_covar = reg_covar
         self.contact_force_N = contact_force_N
         self.band_fraction = band_fraction
@@ -265,34 +289,17 @@ class ExpertModel:
         for name, outs in SIGNALS.items():
             if progress:
                 progress(name)
-            res = fit_gmm_bic(
-                al.stacked(name),
-                outs + (DEPTH_DIM,),
-                kmax=self.kmax,
-                n_init=self.n_init,
-                reg_covar=self.reg_covar,
-                random_state=self.random_state,
-                n_effective=self._n_effective(al, name),
-            )
-            signals[name] = SignalModel(name, res.mixture, res.k, tuple(float(b) for b in res.bic), res.n_samples)
+            signals[name] = self._fit_group(name, al.stacked(name), outs + (DEPTH_DIM,), self._n_effective(al, name))
         if progress:
             progress("force_step")
-        X_step = force_step_samples(demos, al, np.random.default_rng(self.random_state))
-        res = fit_gmm_bic(
-            X_step, FORCE_STEP_DIMS, kmax=self.kmax, n_init=self.n_init, reg_covar=self.reg_covar,
-            random_state=self.random_state,
-        )
-        signals["force_step"] = SignalModel("force_step", res.mixture, res.k, tuple(float(b) for b in res.bic),
-                                            res.n_samples)
+        X_step = force_step_samples(demos, al, np.random.default_rng(self.random_state), pairs_per_demo=PAIRS_PER_DEMO)
+        signals["force_step"] = self._fit_group("force_step", X_step, FORCE_STEP_DIMS,
+                                                min(self._force_step_n_effective(demos, al), float(len(X_step))))
         if progress:
             progress("velocity_force")
         X_vf = velocity_force_samples(demos, al)
-        res = fit_gmm_bic(
-            X_vf, VELOCITY_FORCE_DIMS, kmax=self.kmax, n_init=self.n_init, reg_covar=self.reg_covar,
-            random_state=self.random_state, n_effective=self._n_effective(al, "velocity"),
-        )
-        signals["velocity_force"] = SignalModel("velocity_force", res.mixture, res.k,
-                                                tuple(float(b) for b in res.bic), res.n_samples)
+        signals["velocity_force"] = self._fit_group("velocity_force", X_vf, VELOCITY_FORCE_DIMS,
+                                                    self._velocity_force_n_effective(demos, al, len(X_vf)))
         self._set_fitted(
             signals=signals,
             punctures=np.asarray(
@@ -307,12 +314,41 @@ class ExpertModel:
         self.alignment_: Alignment | None = al
         return self
 
+    def _fit_group(self, name: str, X: NDArray[np.float64], dims: tuple[str, ...], n_effective: float) -> SignalModel:
+        res = fit_gmm_bic(X, dims, kmax=self.kmax, n_init=self.n_init, reg_covar=self.reg_covar,
+                          random_state=self.random_state, n_effective=n_effective, patience=self.bic_patience)
+        return SignalModel(name, res.mixture, res.k, tuple(float(b) for b in res.bic), res.n_samples,
+                           res.n_effective)
+
+    @staticmethod
+    def _spacing_counts(al: Alignment, spacing_mm: float) -> list[float]:
+        """Independent samples of each insertion at one per ``spacing_mm`` of depth."""
+        return [float(d.depth_mm[-1]) / spacing_mm for d in al.demos]
+
     def _n_effective(self, al: Alignment, name: str) -> float:
+        """Effective sample size of a depth-grid group (see the class docstring)."""
         n = sum(d.depth_mm.size for d in al.demos)
         if self.bic_spacing_mm is None:
             return effective_sample_size(al.residuals(name))
-        n_eff = sum(float(d.depth_mm[-1]) / self.bic_spacing_mm for d in al.demos)
-        return float(np.clip(n_eff, 1.0, n))
+        return float(np.clip(sum(self._spacing_counts(al, self.bic_spacing_mm)), 1.0, n))
+
+    def _velocity_force_n_effective(self, demos: DemoSet, al: Alignment, n: int) -> float:
+        """Effective sample size of ``velocity_force``: its samples in time, correlated as its residuals are."""
+        if self.bic_spacing_mm is None:
+            return effective_sample_size(time_residuals(demos, al, ("velocity", "force")))
+        return float(np.clip(sum(self._spacing_counts(al, self.bic_spacing_mm)), 1.0, n))
+
+    def _force_step_n_effective(self, demos: DemoSet, al: Alignment) -> float:
+        """Effective sample size of ``force_step``: each demonstration's independent force samples, at most."""
+        if self.bic_spacing_mm is None:
+            residuals = time_residuals(demos, al, ("force",), every_s=_TIME_STEP_S)
+            independent_s = autocorrelation_time(residuals) * _TIME_STEP_S
+            counts = [span / independent_s for span in spans_after_contact_s(demos, al)]
+        else:
+            spans = spans_after_contact_s(demos, al)
+            counts = [w if span > 0 else 0.0
+                      for w, span in zip(self._spacing_counts(al, self.bic_spacing_mm), spans, strict=True)]
+        return force_step_effective_size(counts, pairs_per_demo=PAIRS_PER_DEMO)
 
     def _set_fitted(
         self,

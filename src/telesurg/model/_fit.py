@@ -15,11 +15,7 @@ from threadpoolctl import threadpool_limits
 from telesurg.errors import ConfigError, DataError
 from telesurg.model._mixture import GaussianMixture
 
-__all__ = ["BICFit", "effective_sample_size", "fit_gmm_bic"]
-
-#: Autocorrelation below which lags stop counting towards the correlation time.
-ACF_CUTOFF = 0.05
-
+__all__ = ["BICFit", "autocorrelation_time", "effective_sample_size", "fit_gmm_bic"]
 
 @dataclass(frozen=True, eq=False)
 class BICFit:
@@ -31,11 +27,12 @@ class BICFit:
         The fit with the lowest BIC.
     k : int
         Its number of components.
-    bic : ndarray, shape (kmax - kmin + 1,)
-        BIC of the best EM run for each K, in the data's own units
-        (Schwarz 1978, ref. [41]: ``-2 log L + p log n``).
+    bic : ndarray, shape (n_k,)
+        BIC of the best EM run for each K tried, in the data's own units
+        (Schwarz 1978, ref. [41]: ``-2 log L + p log n``); ``n_k`` is
+        ``kmax - kmin + 1`` unless the sweep stopped early (``patience``).
     ks : ndarray of int
-        The K of each entry of ``bic``.
+        The K of each entry of ``bic`` (``kmin, kmin + 1, ...``).
     n_samples : int
         Number of samples EM ran on.
     n_effective : float
@@ -58,45 +55,91 @@ def _n_parameters(k: int, d: int) -> int:
     return k * d + k * d * (d + 1) // 2 + k - 1
 
 
-def effective_sample_size(residuals: Sequence[NDArray[np.float64]]) -> float:
-    """Number of effectively independent samples in autocorrelated sequences.
+def autocorrelation_time(sequences: Sequence[NDArray[np.float64]]) -> float:
+    """Integrated autocorrelation time of residual sequences, in samples.
 
-    For each sequence (one demonstration's residual from the set's mean
-    profile, on its depth grid) and each column, the integrated
-    autocorrelation time ``tau = 1 + 2 sum_l acf(l)`` is summed over lags
-    until the autocorrelation first falls below ``ACF_CUTOFF``; the effective
-    size is ``sum(len) / median(tau)`` (Sokal's estimator; for an AR(1)
-    sequence ``tau = (1 + rho) / (1 - rho)``).
+    ``tau = 1 + 2 sum_{l >= 1} rho(l)``: ``n`` samples of a sequence with
+    this correlation carry the information of ``n / tau`` independent ones
+    (for an AR(1) sequence ``tau = (1 + rho) / (1 - rho)``).
+
+    The autocorrelation ``rho(l)`` is pooled over the sequences (one per
+    demonstration: the lagged products of every sequence summed, over the
+    summed energy, after removing each column's pooled mean) and averaged over
+    the columns, each standardised.  Pooling is what makes the estimate
+    usable: one insertion gives ~80 depth samples, too few for its own
+    ``tau`` of ~10-15 samples (per-sequence estimates range over a factor of
+    ten).  Per-sequence means are *not* removed: a residual from the set's
+    mean profile that stays on one side over a whole insertion is
+    correlation, not an offset to discard.
+
+    The sum is truncated by Geyer's initial monotone sequence estimator
+    (Geyer 1992, "Practical Markov chain Monte Carlo", Stat. Sci. 7): the
+    sums of adjacent pairs ``G_m = rho(2m) + rho(2m + 1)`` are positive and
+    non-increasing for any stationary sequence, so the series stops at the
+    first non-positive ``G_m`` and each ``G_m`` is capped by the one before.
+    No tuning constant (a cutoff on ``rho`` or a window factor): the rule
+    follows from the estimand.
 
     Parameters
     ----------
-    residuals : sequence of ndarray, shape (m_i, d) or (m_i,)
+    sequences : sequence of ndarray, shape (m_i, d) or (m_i,)
+        Residuals of each independent sequence (a demonstration), in order.
 
     Returns
     -------
     float
-        Between 1 and the total number of samples.
+        At least 1 (a white sequence); 1 also when there are no samples or no variance.
     """
-    taus = []
-    total = 0
-    for r in residuals:
-        r = np.asarray(r, dtype=np.float64)
-        r = r[:, None] if r.ndim == 1 else r
-        total += r.shape[0]
-        for j in range(r.shape[1]):
-            x = r[:, j] - r[:, j].mean()
-            energy = float(x @ x)
-            if x.size < 3 or energy <= 0.0:
-                continue
-            acf = np.correlate(x, x, "full")[x.size - 1:] / energy
-            below = np.flatnonzero(acf < ACF_CUTOFF)
-            cut = int(below[0]) if below.size else x.size
-            taus.append(1.0 + 2.0 * float(acf[1:cut].sum()))
+    seqs = [np.asarray(r, dtype=np.float64) for r in sequences]
+    seqs = [r[:, None] if r.ndim == 1 else r for r in seqs if r.size]
+    if not seqs:
+        return 1.0
+    d = seqs[0].shape[1]
+    if any(r.ndim != 2 or r.shape[1] != d for r in seqs):
+        raise DataError(f"every residual sequence must have the same {d} column(s)")
+    stacked = np.vstack(seqs)
+    centred = [r - stacked.mean(axis=0) for r in seqs]
+    energy = sum((c * c).sum(axis=0) for c in centred)
+    live = energy > 0.0
+    if not np.any(live):
+        return 1.0
+    max_lag = max(c.shape[0] for c in centred)
+    cov = np.zeros((max_lag, d))
+    for c in centred:
+        m = c.shape[0]
+        for j in np.flatnonzero(live):
+            cov[:m, j] += np.correlate(c[:, j], c[:, j], "full")[m - 1:]
+    rho = (cov[:, live] / energy[live]).mean(axis=1)
+    pairs = rho[: 2 * (max_lag // 2)].reshape(-1, 2).sum(axis=1)
+    tau = -1.0
+    cap = np.inf
+    for g in pairs:
+        if g <= 0.0:
+            break
+        cap = min(cap, float(g))
+        tau += 2.0 * cap
+    return max(tau, 1.0)
+
+
+def effective_sample_size(residuals: Sequence[NDArray[np.float64]]) -> float:
+    """Number of effectively independent samples in autocorrelated sequences.
+
+    ``sum(len) / tau`` with ``tau`` from :func:`autocorrelation_time`.
+
+    Parameters
+    ----------
+    residuals : sequence of ndarray, shape (m_i, d) or (m_i,)
+        One demonstration's residual from the set's mean profile each.
+
+    Returns
+    -------
+    float
+        Between 1 and the total number of samples (1 if there are none).
+    """
+    total = sum(int(np.shape(r)[0]) for r in residuals if np.size(r))
     if total == 0:
         return 1.0
-    if not taus:
-        return float(total)
-    return float(np.clip(total / max(np.median(taus), 1.0), 1.0, total))
+    return float(np.clip(total / autocorrelation_time(residuals), 1.0, total))
 
 
 def fit_gmm_bic(
@@ -110,6 +153,7 @@ def fit_gmm_bic(
     max_iter: int = 500,
     random_state: int = 0,
     n_effective: float | None = None,
+    patience: int | None = None,
 ) -> BICFit:
     """Fit full-covariance GMMs by EM for K in ``kmin..kmax``; keep the lowest BIC.
 
@@ -141,6 +185,11 @@ def fit_gmm_bic(
         ``-2 (n_eff / n) log L + p log n_eff``: the log-likelihood of ``n``
         correlated samples carries the information of ``n_eff`` independent
         ones.  Default ``n`` (the classical BIC).
+    patience : int, optional
+        Stop the sweep once the BIC has been above its lowest value for this
+        many consecutive K (the penalty grows linearly in K while the gain in
+        likelihood shrinks, so a minimum followed by ``patience`` rises is
+        taken as the minimum).  Default: try every K up to ``kmax``.
 
     Raises
     ------
@@ -156,6 +205,8 @@ def fit_gmm_bic(
         raise ConfigError(f"need 1 <= kmin <= kmax, found kmin={kmin}, kmax={kmax}")
     if n_init < 1 or reg_covar <= 0:
         raise ConfigError(f"need n_init >= 1 and reg_covar > 0, found {n_init}, {reg_covar}")
+    if patience is not None and (not isinstance(patience, int) or patience < 1):
+        raise ConfigError(f"patience must be an integer >= 1 or None, found {patience!r}")
     if not np.all(np.isfinite(X)):
         raise DataError("samples for the mixture contain NaN or Inf")
     n, D = X.shape
@@ -171,10 +222,14 @@ def fit_gmm_bic(
         raise ConfigError(f"n_effective must be in [1, {n}], found {n_effective}")
     log_jac = np.log(scale).sum()
     ks = np.arange(kmin, kmax + 1)
-    bics = np.empty(ks.size)
-    conv = np.empty(ks.size, dtype=bool)
+    bics = np.full(ks.size, np.inf)
+    conv = np.zeros(ks.size, dtype=bool)
     models: list[_SkGMM] = []
     for i, k in enumerate(ks):
+        # the K tried so far (indices < i) end with (i - 1 - best) BICs above the lowest
+        if patience is not None and i > 0 and i - 1 - int(np.argmin(bics[:i])) >= patience:
+            ks, bics, conv = ks[:i], bics[:i], conv[:i]
+            break
         gm = _SkGMM(
             n_components=int(k),
             covariance_type="full",

@@ -54,7 +54,8 @@ def model_to_dict(model: ExpertModel) -> dict[str, Any]:
         },
         "template_force_N": model.template_force_N_.tolist(),
         "signals": {
-            name: {**s.mixture.to_dict(), "k": s.k, "bic": list(s.bic), "n_samples": s.n_samples}
+            name: {**s.mixture.to_dict(), "k": s.k, "bic": list(s.bic), "n_samples": s.n_samples,
+                   **({} if s.n_effective is None else {"n_effective": s.n_effective})}
             for name, s in model.signals_.items()
         },
     }
@@ -157,7 +158,13 @@ def model_from_dict(obj: Any, *, file: str | None = None) -> ExpertModel:
             except ConfigError as exc:
                 raise err(f"{where}: {exc}") from None
             n_samples = _need(s, "n_samples", int, where)
-            signals[name] = SignalModel(name, mix, k, tuple(float(b) for b in bic), n_samples)
+            # optional (files written before it was saved load without it)
+            n_effective = None
+            if "n_effective" in s:
+                n_effective = float(_need(s, "n_effective", (int, float), where))
+                if not (np.isfinite(n_effective) and 1.0 <= n_effective <= max(n_samples, 1)):
+                    raise err(f"{where}: n_effective must be in [1, n_samples={n_samples}], found {n_effective}")
+            signals[name] = SignalModel(name, mix, k, tuple(float(b) for b in bic), n_samples, n_effective)
         source = _need(obj, "source", dict, "model")
         dr = _floats(_need(obj, "depth_range_mm", list, "model"), "depth_range_mm")
         if dr.shape != (2,) or dr[0] > dr[1]:
