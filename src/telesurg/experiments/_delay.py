@@ -1,14 +1,15 @@
 """Beyond the paper: one-way delay with jitter at 10 % loss, scored against the *current* truth.
 
-No predictor is told a sample's age, so none can compensate the delay by itself; what the sweep measures
-is described in ``docs/experiments.md``.
+No predictor of the sweep (:func:`run`) is told a sample's age, so none can compensate the delay by itself.
+:func:`run_ahead` scores the same force stream with predictors that are told it and predict ahead of the
+delay (:mod:`telesurg.experiments._ahead`).  What both measure is described in ``docs/experiments.md``.
 """
 
 from __future__ import annotations
 
 from collections.abc import Mapping
 from dataclasses import dataclass, field
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -24,7 +25,10 @@ from telesurg.experiments._streams import STREAM_KINDS
 from telesurg.experiments._sweep import ConfigJSONMixin, ProgressFn, run_sweep, tuples_from_lists
 from telesurg.model import ExpertModel
 
-__all__ = ["DelayConfig", "DelayResult", "run"]
+if TYPE_CHECKING:
+    from telesurg.experiments._ahead import AheadResult
+
+__all__ = ["DelayConfig", "DelayResult", "run", "run_ahead"]
 
 
 @dataclass(frozen=True)
@@ -156,3 +160,21 @@ def run(
     out = sw.output
     return DelayResult(config=sw.config, base_seed=sw.base_seed, n_seeds=out.n_seeds, raw=out.raw, tuned=out.tuned,
                        leakage=out.leakage, seconds=out.seconds, source=sw.source)
+
+
+def run_ahead(
+    config: DelayConfig,
+    rng: np.random.Generator | int,
+    *,
+    executor: Executor | None = None,
+    progress: ProgressFn | None = None,
+) -> AheadResult:
+    """The sweep's force stream with prediction ahead of the delay: :func:`telesurg.experiments._ahead.run`.
+
+    The same ``config`` and ``rng`` give the same seeds, streams and channel draws as :func:`run`, so the
+    ``hold`` and ``ped`` force scores of both agree; the extra predictors are ``ahead_ped`` and
+    ``ahead_slope``.
+    """
+    from telesurg.experiments._ahead import run as run_ahead_sweep  # _ahead imports this module
+
+    return run_ahead_sweep(config, rng, executor=executor, progress=progress)
