@@ -68,21 +68,75 @@ def test_query_matches_batch_and_is_consistent(expert_model: ExpertModel) -> Non
         expert_model.query(float("nan"))
 
 
-def test_condition_on_several_inputs(expert_model: ExpertModel) -> None:
-    # E[fx | depth, fz]: conditioning on more dimensions never increases the variance
+@pytest.mark.parametrize("depth_mm", [5.0, 15.0, 30.0])
+def test_conditioning_on_more_inputs_obeys_the_law_of_total_variance(expert_model: ExpertModel,
+                                                                      depth_mm: float) -> None:
+    """E[fx | depth, fz] and Var[fx | depth, fz] (a GMR on two inputs), averaged over fz drawn from the
+    model's own p(fz | depth), give back E[fx | depth] and Var[fx | depth] = E[Var[.|fz]] + Var[E[.|fz]]
+    (a GMR on one input): both are exact identities of the mixture, so the check is to Monte Carlo error
+    (5 standard errors of the sample means)."""
     g2 = expert_model.regressor("force", given=("depth_mm", "fz_N"), predict=("fx_N",))
     g1 = expert_model.regressor("force", given=("depth_mm",), predict=("fx_N",))
-    _, c1 = g1.predict_batch(np.array([[15.0]]))
-    m1, _ = expert_model.predict([15.0], "force")
-    _, c2 = g2.predict_batch(np.array([[15.0, m1[0, 2]]]))
-    assert c2[0, 0, 0] <= c1[0, 0, 0] * (1 + 1e-9) + 1e-12
+    fz_given_depth = expert_model.regressor("force", given=("depth_mm",), predict=("fz_N",))
+    cm = fz_given_depth.conditional_mixture([depth_mm])
+    rng = np.random.default_rng(31)
+    n = 40_000
+    comp = rng.choice(cm.n_components, size=n, p=cm.weights)
+    fz = cm.means[comp, 0] + np.sqrt(cm.covariances[comp, 0, 0]) * rng.standard_normal(n)
+    m2, c2 = g2.predict_batch(np.column_stack([np.full(n, depth_mm), fz]))
+    m2, v2 = m2[:, 0], c2[:, 0, 0]
+    m1, c1 = g1.predict([depth_mm])
+    assert abs(m2.mean() - m1[0]) <= 5.0 * m2.std(ddof=1) / np.sqrt(n)
+    total = v2 + (m2 - m2.mean()) ** 2  # its mean: E[Var] + Var[E] (the 1/n bias is far below the error)
+    assert abs(total.mean() - c1[0, 0]) <= 5.0 * total.std(ddof=1) / np.sqrt(n)
 
 
-def test_chosen_k_and_samples_are_reported(expert_model: ExpertModel) -> None:
-    for name, s in expert_model.signals_.items():
-        assert 1 <= s.k <= expert_model.kmax
-        assert len(s.bic) == expert_model.kmax
-        assert int(np.argmin(s.bic)) + 1 == s.k, name
+@pytest.fixture(scope="module")
+def small_model(expert_demos: DemoSet) -> ExpertModel:
+    """A quick fit with an explicit BIC sample count (one independent sample per 2 mm of each insertion)."""
+    return ExpertModel(kmax=4, bic_spacing_mm=2.0, n_init=1, random_state=5).fit(expert_demos[:6])
+
+
+@pytest.mark.parametrize("name", ["force", "deviation"])  # 4-D and 3-D mixtures
+def test_bic_curve_is_the_criterion_recomputed(small_model: ExpertModel, name: str) -> None:
+    """The stored BIC curve, recomputed: EM by scikit-learn on the standardised samples for each K, the
+    log-likelihood in the data's units, the parameter count by hand and n_eff from the spacing by hand
+    (``BIC = -2 (n_eff / n) log L + p log n_eff``); K is the argmin of the recomputed curve, and the stored
+    mixture's own log-likelihood (scipy, in the data's units) gives the curve's value at K."""
+    import warnings
+
+    from scipy.stats import multivariate_normal
+    from sklearn.exceptions import ConvergenceWarning
+    from sklearn.mixture import GaussianMixture as SkGMM
+
+    m, s = small_model, small_model.signals_[name]
+    al = m.alignment_
+    assert al is not None
+    X = al.stacked(name)
+    n, D = X.shape
+    n_eff = sum(float(d.depth_mm[-1]) / 2.0 for d in al.demos)
+    loc, scale = X.mean(axis=0), X.std(axis=0)
+    curve = []
+    for k in range(1, m.kmax + 1):
+        gm = SkGMM(n_components=k, covariance_type="full", reg_covar=m.reg_covar, n_init=m.n_init, max_iter=500,
+                   random_state=m.random_state + k)
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", ConvergenceWarning)
+            gm.fit((X - loc) / scale)
+        log_l = n * (gm.score((X - loc) / scale) - np.log(scale).sum())
+        p = k * D + k * D * (D + 1) // 2 + (k - 1)  # means, full covariances, weights
+        curve.append(-2.0 * (n_eff / n) * log_l + p * np.log(n_eff))
+    np.testing.assert_allclose(s.bic, curve, rtol=1e-7)
+    assert s.k == int(np.argmin(curve)) + 1
+    mix = s.mixture
+    dens = sum(w * multivariate_normal(mu, c).pdf(X) for w, mu, c in zip(mix.weights, mix.means, mix.covariances,
+                                                                           strict=True))
+    p_k = s.k * D + s.k * D * (D + 1) // 2 + (s.k - 1)
+    bic_at_k = -2.0 * (n_eff / n) * float(np.sum(np.log(dens))) + p_k * np.log(n_eff)
+    assert bic_at_k == pytest.approx(s.bic[s.k - 1], rel=1e-7)
+
+
+def test_breakthroughs_are_reported(expert_model: ExpertModel) -> None:
     # breakthroughs: two per insertion (fascia, peritoneum) at the expert's depths
     p = expert_model.puncture_depths_mm_
     assert p.size >= len(expert_model.alignment_.demos)
