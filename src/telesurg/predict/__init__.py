@@ -30,6 +30,9 @@ Ablations of PED's force predictor (what its parts add, ``docs/predictors.md``):
   smoothing-spline regression of force on depth (:func:`fit_depth_regression`);
 * ``PEDForcePredictor(use_depth=False)`` -- PED without the master's depth.
 
+:class:`GapAdaptivePredictor` renders one of a bank of predictors, each tuned
+for one loss model, chosen by the gaps the receiver has seen.
+
 :func:`run_stream` feeds an :class:`~telesurg.channel.ImpairedStream` tick by
 tick; :func:`run_batch` gives the same result for many streams at once through
 vectorised kernels (bit for bit); :func:`tune` grid-searches parameters on
@@ -47,6 +50,7 @@ Example
 True
 """
 
+from ._adaptive import GapAdaptivePredictor
 from ._ahead import AheadForcePredictor, ahead_aux
 from ._base import MAX_ABS, Predictor
 from ._depth_residual import DepthResidualPredictor, fit_depth_regression
@@ -62,6 +66,7 @@ from ._tuning import TunedResult, tune
 __all__ = [
     "MAX_ABS",
     "DepthResidualPredictor",
+    "GapAdaptivePredictor",
     "GatedBreakthroughPredictor",
     "AheadForcePredictor",
     "GatedKalmanPredictor",

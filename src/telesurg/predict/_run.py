@@ -13,7 +13,7 @@ from telesurg.errors import ConfigError
 
 from ._base import Predictor, usable
 
-__all__ = ["rms", "rms_per_field", "run_batch", "run_stream", "start_value"]
+__all__ = ["rms", "rms_per_field", "run_arrays", "run_batch", "run_stream", "start_value"]
 
 def start_value(impaired: ImpairedStream) -> np.ndarray:
     """Default start value of :func:`run_stream`: the first usable value of each field.
@@ -230,6 +230,43 @@ def _run_lanes(
             for j, (pi, si, f, _) in enumerate(chunk):
                 results[pi][si][:, f] = out[: recs[si].shape[0], j]
     return results
+
+
+def run_arrays(predictor: Predictor, received: np.ndarray, arrived: np.ndarray, t: np.ndarray,
+               aux: np.ndarray | None = None) -> np.ndarray:
+    """A reset predictor over one stream's arrays, from its current state, which it leaves as it was.
+
+    Through its compiled path (its lanes, or :meth:`Predictor._run_compiled`);
+    a predictor without one steps through a copy of itself.  For predictors
+    that run others (:class:`~telesurg.predict.GapAdaptivePredictor`).
+
+    Parameters
+    ----------
+    received : ndarray, shape (n, d)
+    arrived : ndarray of bool, shape (n,)
+    t : ndarray, shape (n,)
+    aux : ndarray, shape (n,) or (n, k), optional
+
+    Returns
+    -------
+    ndarray, shape (n, d)
+    """
+    import copy
+
+    rec = np.ascontiguousarray(received, dtype=np.float64)
+    got = np.ascontiguousarray(arrived, dtype=bool)
+    key = predictor._batch_key()
+    if key is not None:
+        d = rec.shape[1]
+        specs = np.array([predictor._lane_spec(f) for f in range(d)], dtype=np.float64)
+        return type(predictor)._batch_run(key, specs, rec, np.repeat(got[:, None], d, axis=1), t)
+    out = predictor._run_compiled(rec, got, t, aux)
+    if out is not None:
+        return out
+    twin = copy.deepcopy(predictor)
+    rows = None if aux is None else np.asarray(aux, dtype=np.float64).reshape(len(t), -1)
+    return np.array([twin.step(float(t[i]), rec[i] if got[i] else None, None if rows is None else rows[i])
+                     for i in range(len(t))]).reshape(rec.shape)
 
 
 def _pair(a: ArrayLike, b: ArrayLike) -> tuple[np.ndarray, np.ndarray]:
