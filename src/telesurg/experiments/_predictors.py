@@ -14,6 +14,7 @@ from telesurg.errors import ConfigError
 from telesurg.model import ExpertModel
 from telesurg.predict import (
     DepthResidualPredictor,
+    GapAdaptivePredictor,
     GatedBreakthroughPredictor,
     GatedKalmanPredictor,
     HoldPredictor,
@@ -26,6 +27,8 @@ from telesurg.predict import (
 
 __all__ = [
     "ABLATIONS",
+    "ADAPTIVE",
+    "ADAPTIVE_LOSS_MODELS",
     "FORCE_ONLY",
     "KNOWN",
     "PAPER_EKF",
@@ -46,8 +49,13 @@ PREDICTORS: tuple[str, ...] = ("hold", "linear", "ekf", "ekf_ca", "ekf_gated", "
 ABLATIONS: tuple[str, ...] = ("ekf_gated", "ekf_gated_bt", "depth_gated", "ped_nodepth", "ped")
 #: Predictors of the force stream only (they read the master's depth).
 FORCE_ONLY: tuple[str, ...] = ("ekf_gated_bt", "depth_gated", "ped_nodepth")
+#: The loss models of the adaptive receiver's bank (one member tuned in each; issue 12).
+ADAPTIVE_LOSS_MODELS: tuple[str, ...] = ("bernoulli", "ge20", "ge50", "ge200")
+#: The adaptive receivers, and each bank member alone (``<name>@<loss model>``: the best fixed tuning for it).
+ADAPTIVE: tuple[str, ...] = ("ekf_gated_adaptive", "ped_adaptive") + tuple(
+    f"{p}@{lm}" for p in ("ekf_gated", "ped") for lm in ADAPTIVE_LOSS_MODELS)
 #: Every name the registry builds.
-KNOWN: tuple[str, ...] = PREDICTORS + FORCE_ONLY
+KNOWN: tuple[str, ...] = PREDICTORS + FORCE_ONLY + ADAPTIVE
 #: The strong baseline every paired difference is taken against.
 REFERENCE = "ekf_gated"
 #: The paper-style baseline of the average-case comparison.
@@ -68,7 +76,7 @@ TUNED: tuple[str, ...] = tuple(_BASELINES)
 
 def uses_aux(name: str) -> bool:
     """Does predictor ``name`` read the receiver's side information (``aux``: the depth, the slave's force)?"""
-    return name == "ped" or name in FORCE_ONLY
+    return name.startswith("ped") or name in FORCE_ONLY
 
 
 def tuning_factory(name: str, model: ExpertModel | None = None) -> Callable[..., Predictor]:
@@ -103,6 +111,34 @@ def ped_position_factory(model: ExpertModel, gated_params: Mapping[str, Any]) ->
     return functools.partial(PEDPositionPredictor, model, filter_params={"model": "cv", **gated_params})
 
 
+def _member(base: str, lm: str, kind: str, params: Mapping[str, Mapping[str, Any]], model: ExpertModel) -> Predictor:
+    """The bank member of ``base`` (``ekf_gated`` or ``ped``) tuned for loss model ``lm``."""
+    try:
+        gated = params["ekf_gated"]["members"][lm]
+        if base == "ekf_gated":
+            return GatedKalmanPredictor(model="cv", **gated)
+        if kind == "force":
+            return ped_force_factory(model)(**params["ped"]["members"][lm])
+    except KeyError:
+        raise ConfigError(f"no tuned bank member {base}@{lm} for the {kind} stream (tune with it among the "
+                          "predictors)") from None
+    return ped_position_factory(model, gated)(**dict(params.get("ped", {}).get("params", {})))
+
+
+def _bank_predictor(name: str, kind: str, params: Mapping[str, Mapping[str, Any]], model: ExpertModel) -> Predictor:
+    if "@" in name:
+        base, lm = name.split("@")
+        return _member(base, lm, kind, params, model)
+    base = name.removesuffix("_adaptive")
+    slot = params.get(base if kind == "force" or base == "ekf_gated" else "ekf_gated", {})
+    bursts = slot.get("bursts_s", {})
+    if set(bursts) != set(ADAPTIVE_LOSS_MODELS):
+        raise ConfigError(f"{name}: the tuned parameters have no bank (bursts_s for {list(ADAPTIVE_LOSS_MODELS)})")
+    members = [_member(base, lm, kind, params, model) for lm in ADAPTIVE_LOSS_MODELS]
+    return GapAdaptivePredictor(members, [bursts[lm] for lm in ADAPTIVE_LOSS_MODELS],
+                                period_s=float(slot.get("period_s", 1e-3)), name=name)
+
+
 def build_predictor(name: str, kind: str, params: Mapping[str, Mapping[str, Any]], model: ExpertModel) -> Predictor:
     """One predictor for a stream kind, with the tuned ``params[name]["params"]``.
 
@@ -126,6 +162,8 @@ def build_predictor(name: str, kind: str, params: Mapping[str, Mapping[str, Any]
     """
     if name in FORCE_ONLY and kind != "force":
         raise ConfigError(f"predictor {name!r} reconstructs the force stream only, not {kind!r}")
+    if name in ADAPTIVE:
+        return _bank_predictor(name, kind, params, model)
     tuned = dict(params.get(name, {}).get("params", {}))
     if name == "hold":
         return HoldPredictor()

@@ -13,7 +13,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from telesurg.experiments._cell import MODES, Cell, impair_with_handshake
+from telesurg.experiments._cell import MODES, Cell, impair_with_handshake, parse_loss_model
 from telesurg.experiments._grids import (
     COORDINATE,
     DAMPING_LOSS_MODEL,
@@ -23,6 +23,7 @@ from telesurg.experiments._grids import (
     fixed_setting,
 )
 from telesurg.experiments._predictors import (
+    ADAPTIVE_LOSS_MODELS,
     TUNED,
     ped_force_factory,
     ped_position_factory,
@@ -37,7 +38,8 @@ if TYPE_CHECKING:
     from telesurg.data import DemoSet
     from telesurg.model import ExpertModel
 
-__all__ = ["Tuned", "depth_regression", "tune_baselines", "tune_damping"]
+__all__ = ["Tuned", "bank_bursts", "bank_owners", "depth_regression", "tune_baselines", "tune_damping",
+           "tune_force_bank"]
 
 #: ``kind -> mode -> predictor -> {"params": {...}, "rms": score or None}`` (None: nothing was searched).
 Tuned = dict[str, dict[str, dict[str, dict[str, Any]]]]
@@ -68,10 +70,12 @@ def tune_baselines(pr: Protocol, r: int, train: DemoSet, model: ExpertModel) -> 
         ``pr`` and the tuned predictors among its predictors (plus the gated
         filter when PED is scored: PED's position predictor wraps it).
     """
-    needed = [p for p in TUNED if p in pr.predictors]
-    if "ped" in pr.predictors and "ekf_gated" not in needed:
+    banks = bank_owners(pr.predictors)
+    wanted = set(pr.predictors) | banks
+    needed = [p for p in TUNED if p in wanted]
+    if "ped" in wanted and "ekf_gated" not in needed:
         needed.append("ekf_gated")  # PED's position predictor wraps the tuned gated filter
-    needed += [p for p in ("ped", "ped_nodepth") if p in pr.predictors]
+    needed += [p for p in ("ped", "ped_nodepth") if p in wanted]
     train_streams = [streams_from_demo(d) for d in train[: pr.tune_streams]]
     data = {"depth_gated": depth_regression(train)} if "depth_gated" in needed else {}
     out: Tuned = {}
@@ -112,10 +116,64 @@ def tune_baselines(pr: Protocol, r: int, train: DemoSet, model: ExpertModel) -> 
                            method="coordinate" if name in COORDINATE else "grid")
                 params = {**data.get(name, {}), **res.params}
                 damping = grids.get(f"{name}_damping")
+                bank: dict[str, Any] | None = {} if name in banks else None
                 if damping is not None:
                     params = tune_damping(pr, r, ki, mi, name, params, damping, truths, cell, kind, period,
-                                          model=model, train_aux=aux if uses_aux(name) else None)
+                                          model=model, train_aux=aux if uses_aux(name) else None, bank=bank)
                 tuned[name] = {"params": params, "rms": res.score}
+                if bank is not None and (damping is not None or kind == "force"):
+                    if damping is None:  # PED's force constants per loss model
+                        bank = tune_force_bank(pr, r, ki, mi, factory, params, truths, aux, cell, period)
+                    tuned[name]["members"] = bank  # PED's position members wrap the gated filter's
+                tuned[name]["bursts_s"] = bank_bursts(period, pr.tune_loss)
+                tuned[name]["period_s"] = period
+    return out
+
+
+def bank_owners(predictors: Sequence[str]) -> set[str]:
+    """The tuned predictors whose adaptive bank the scored ``predictors`` need (``ekf_gated`` and/or ``ped``)."""
+    out = set()
+    for p in predictors:
+        base = p.split("@")[0].removesuffix("_adaptive")
+        if base != p:
+            out.add(base)
+            if base == "ped":
+                out.add("ekf_gated")  # PED's position members wrap the gated filter's
+    return out
+
+
+def bank_bursts(period_s: float, loss: float) -> dict[str, float]:
+    """Each bank member's mean gap between arrivals, seconds: what :class:`GapAdaptivePredictor` compares.
+
+    Bernoulli loss at rate ``loss``: a gap of ``1 + 1/(1 - loss)`` periods (a
+    run of losses is ``1/(1 - loss)`` long on average); Gilbert-Elliott bursts
+    of mean ``B`` ms: ``B`` ms and one period.
+    """
+    out = {}
+    for lm in ADAPTIVE_LOSS_MODELS:
+        family, ms = parse_loss_model(lm)
+        out[lm] = period_s * (1.0 + 1.0 / (1.0 - loss)) if family == "bernoulli" else ms / 1e3 + period_s
+    return out
+
+
+def tune_force_bank(pr: Protocol, r: int, ki: int, mi: int, factory: Any, params: dict[str, Any],
+                    truths: list[np.ndarray], aux: list[np.ndarray], cell: Cell, period: float) -> dict[str, Any]:
+    """PED force's bank: the grid ``GRIDS[size]["force"]["ped_bank"]`` searched in each loss model.
+
+    The other constants keep their average-case values (random streams ``(r, 7, ki, mi, c)``, ``c`` the
+    loss model's index in :data:`~telesurg.experiments._predictors.ADAPTIVE_LOSS_MODELS`).
+    """
+    grid = GRIDS[pr.tuning]["force"].get("ped_bank", {})
+    out = {}
+    for c, lm in enumerate(ADAPTIVE_LOSS_MODELS):
+        fixed = {k: v for k, v in params.items() if k not in grid}
+        if not grid:
+            out[lm] = dict(params)
+            continue
+        res = tune(functools.partial(factory, **fixed), truths,
+                   impair_with_handshake(replace(cell, loss_model=lm).channel("force", 0.0, period)), grid,
+                   stream_rng(pr.base_seed, r, 7, ki, mi, c), period_s=period, train_aux=aux)
+        out[lm] = {**fixed, **res.params}
     return out
 
 
@@ -129,7 +187,7 @@ def depth_regression(train: DemoSet) -> dict[str, Any]:
 def tune_damping(pr: Protocol, r: int, ki: int, mi: int, name: str, params: dict[str, Any],
                  grid: Mapping[str, Sequence[Any]], truths: list[np.ndarray], cell: Cell, kind: str,
                  period: float, *, model: ExpertModel | None = None,
-                 train_aux: list[np.ndarray] | None = None) -> dict[str, Any]:
+                 train_aux: list[np.ndarray] | None = None, bank: dict[str, Any] | None = None) -> dict[str, Any]:
     """Stage 2 of a filter's tuning: its damping time (and ``q``) with the other stage-1 values held.
 
     The lowest RMS in Gilbert-Elliott bursts among the settings within
@@ -156,6 +214,11 @@ def tune_damping(pr: Protocol, r: int, ki: int, mi: int, name: str, params: dict
         The seed's model (for the filters that read it, ``ekf_gated_bt``).
     train_aux : list of ndarray, optional
         The training streams' side information (for the filters that read the depth).
+    bank : dict, optional
+        Filled with the adaptive bank's members: ``loss model -> params``,
+        the damping grid's best setting in each of
+        :data:`~telesurg.experiments._predictors.ADAPTIVE_LOSS_MODELS`
+        (channels ``c = 2, 3, ...`` beyond the two above).
 
     Returns
     -------
@@ -166,14 +229,22 @@ def tune_damping(pr: Protocol, r: int, ki: int, mi: int, name: str, params: dict
     ref = {k: params.get(k) for k in grid}  # the stage-1 setting: tau_s None, its q
     full: Grid = {k: list(v) if ref[k] in v else [*v, ref[k]] for k, v in grid.items()}
     factory = functools.partial(tuning_factory(name, model), **fixed)
-    scores = []
-    for c, channel in enumerate((cell, replace(cell, loss_model=DAMPING_LOSS_MODEL))):
+    # channel c: 0 the average case, 1 the damping stage's bursts, then the bank's other loss models
+    models = ["bernoulli", DAMPING_LOSS_MODEL]
+    if bank is not None:
+        models += [lm for lm in ADAPTIVE_LOSS_MODELS if lm not in models]
+    scores: dict[str, dict[tuple[Any, ...], float]] = {}
+    for c, lm in enumerate(models):
+        channel = replace(cell, loss_model=lm)
         res = tune(factory, truths, impair_with_handshake(channel.channel(kind, 0.0, period)), full,
                    stream_rng(pr.base_seed, r, 6, ki, mi, c), period_s=period, max_lanes=_MAX_LANES,
                    train_aux=train_aux)
-        scores.append({tuple(row[k] for k in full): float(row["rms"]) for row in res.table})  # type: ignore[arg-type]
-    average, bursty = scores
+        scores[lm] = {tuple(row[k] for k in full): float(row["rms"]) for row in res.table}  # type: ignore[misc]
+    average, bursty = scores["bernoulli"], scores[DAMPING_LOSS_MODEL]
     ref_key = tuple(ref[k] for k in full)
     ok = [p for p in average if average[p] <= (1.0 + DAMPING_TOLERANCE) * average[ref_key]]
     best = min(ok, key=lambda p: bursty[p])  # ref_key is always in ok; min keeps the first of ties
+    if bank is not None:  # each member: the best setting in its own loss model
+        for lm in ADAPTIVE_LOSS_MODELS:
+            bank[lm] = {**fixed, **dict(zip(full, min(scores[lm], key=lambda p: scores[lm][p]), strict=True))}
     return {**fixed, **dict(zip(full, best, strict=True))}
