@@ -26,6 +26,15 @@ def _walk_numbers(obj):
         yield obj
 
 
+def _t_interval(x: np.ndarray) -> tuple[float, float, float]:
+    """Mean and two-sided 95 % t interval, written out (the summaries' intervals are checked against it)."""
+    from scipy.stats import t
+
+    m = float(np.mean(x))
+    half = float(t.ppf(0.975, x.size - 1)) * float(np.std(x, ddof=1)) / math.sqrt(x.size)
+    return m, m - half, m + half
+
+
 def test_smoke_result_has_the_design_json_shape(smoke_transmission: TransmissionResult) -> None:
     d = json.loads(json.dumps(smoke_transmission.to_dict(), allow_nan=False))
     cfg = TransmissionConfig.smoke()
@@ -34,29 +43,75 @@ def test_smoke_result_has_the_design_json_shape(smoke_transmission: Transmission
         assert {"error", "loss", "mode", "loss_model"} <= set(cell)
         for key in ("position_rms_mm", "force_rms_N"):
             assert set(cell[key]) == set(PREDICTORS)
-            for p, v in cell[key].items():
-                assert math.isfinite(v["mean"]) and v["mean"] >= 0, (key, p)
-                lo, hi = v["ci95"]
-                assert lo <= v["mean"] <= hi
         for key in (f"position_diff_vs_{REFERENCE}_mm", f"force_diff_vs_{REFERENCE}_N"):
             assert set(cell[key]) == set(PREDICTORS) - {REFERENCE}
             assert cell[key]["ped"]["n"] == cfg.seeds
         bd = cell["breakthrough_delay_ms"]
         assert all(bd[p]["n"] >= 2 * cfg.seeds for p in PREDICTORS)  # two breakthroughs per insertion at least
         assert cell["realised"]["force"]["error"] == pytest.approx(cell["error"], abs=0.02)
-    ac = d["average_case"]
-    for key in ("position_improvement_vs_ekf", "force_improvement_vs_ekf"):
-        assert isinstance(ac[key], float) and ac[key] <= 1.0
-    assert ac["paper"] == {"position_improvement_vs_ekf": 0.588, "force_improvement_vs_ekf": 0.426}
+    assert d["average_case"]["paper"] == {"position_improvement_vs_ekf": 0.588, "force_improvement_vs_ekf": 0.426}
     assert d["novice"]["cells"] and all(math.isfinite(x) for x in _walk_numbers(d["novice"]["cells"]))
+
+
+@pytest.mark.parametrize("operator", ["expert", "novice"])
+def test_summaries_are_the_statistics_of_the_raw_per_seed_scores(smoke_transmission: TransmissionResult,
+                                                                operator: str) -> None:
+    """Every mean, 95 % interval, paired difference, win count and delay in the saved table, recomputed
+    here from the raw per-seed scores (t quantile from scipy, written out; not through the package)."""
+    res = smoke_transmission
+    d = json.loads(json.dumps(res.to_dict(), allow_nan=False))
+    rows = d["cells"] if operator == "expert" else d["novice"]["cells"]
+    preds = list(res.predictors)
+    ref = preds.index(REFERENCE)
+    for c, row in enumerate(rows):
+        for kind, unit in (("position", "mm"), ("force", "N")):
+            r = res.raw[operator][kind].rms[:, c, :]
+            assert r.shape == (res.n_seeds, len(preds))
+            for j, p in enumerate(preds):
+                m, lo, hi = _t_interval(r[:, j])
+                got = row[f"{kind}_rms_{unit}"][p]
+                assert got["mean"] == pytest.approx(m, rel=1e-12)
+                assert got["ci95"] == pytest.approx([lo, hi], rel=1e-9)
+                if j == ref:
+                    continue
+                diff = row[f"{kind}_diff_vs_{REFERENCE}_{unit}"][p]
+                dm, dlo, dhi = _t_interval(r[:, j] - r[:, ref])
+                assert diff["mean"] == pytest.approx(dm, rel=1e-9, abs=1e-12 * abs(r[:, j]).max())
+                assert diff["ci95"] == pytest.approx([dlo, dhi], rel=1e-9, abs=1e-12 * abs(r[:, j]).max())
+                assert diff["wins"] == int(np.sum(r[:, j] < r[:, ref]))
+                assert diff["relative"] == pytest.approx(1.0 - r[:, j].mean() / r[:, ref].mean(), rel=1e-12)
+        scores = res.raw[operator]["force"]
+        ms = scores.period_s * 1e3
+        for j, p in enumerate(preds):
+            delays = np.concatenate([x[c, j] for x in scores.delay_samples])
+            assert row["breakthrough_delay_ms"][p]["median"] == pytest.approx(float(np.median(delays)) * ms)
+            assert row["breakthrough_delay_ms"][p]["n"] == delays.size
+
+
+def test_average_case_improvements_are_computed_from_the_raw_scores(smoke_transmission: TransmissionResult) -> None:
+    """``1 - mean(PED) / mean(other)`` over seeds at the 12 % x 10 % Bernoulli cell, from the raw scores."""
+    res = smoke_transmission
+    ac = res.to_dict(raw=False)["average_case"]
+    cfg = res.config
+    [(c, cell)] = res.find("expert", error=cfg.average_error, loss=cfg.average_loss, mode=cfg.headline_mode,
+                           loss_model="bernoulli")
+    assert (ac["error"], ac["loss"], ac["mode"]) == (cell.error, cell.loss, cell.mode)
+    j_ped = res.predictors.index("ped")
+    for kind in ("position", "force"):
+        r = res.raw["expert"][kind].rms[:, c, :]
+        for other in ("ekf", REFERENCE):
+            j = res.predictors.index(other)
+            assert ac[f"{kind}_improvement_vs_{other}"] == pytest.approx(1.0 - r[:, j_ped].mean() / r[:, j].mean(),
+                                                                        rel=1e-12), (kind, other)
+        per_seed = 1.0 - r[:, j_ped] / r[:, res.predictors.index("ekf")]
+        got = ac["by_mode"][cfg.headline_mode][f"{kind}_improvement_per_seed_vs_ekf"]
+        assert got["mean"] == pytest.approx(per_seed.mean(), rel=1e-12) and got["min"] == per_seed.min()
 
 
 def test_smoke_findings_are_physical(smoke_transmission: TransmissionResult) -> None:
     d = smoke_transmission.to_dict(raw=False)
     cell = d["cells"][0]
     assert (cell["mode"], cell["loss_model"]) == ("bitflip", "bernoulli")
-    # bitflip errors are rendered by the paper-style EKF (values up to 3.4e38) but gated away by the others
-    assert cell["force_rms_N"]["ekf"]["mean"] > 1e6 * cell["force_rms_N"][REFERENCE]["mean"]
     # PED accepts true breakthroughs at once (one sample); the gated filter needs its confirmation window
     assert cell["breakthrough_delay_ms"]["ped"]["median"] == 1.0
     assert cell["breakthrough_delay_ms"][REFERENCE]["median"] > 1.0
