@@ -1,4 +1,4 @@
-"""``telesurg experiment transmission|ablation|delay|assistance`` and ``telesurg replay``.
+"""``telesurg experiment transmission|ablation|adaptive|delay|assistance`` and ``telesurg replay``.
 
 Registered on the main app by :func:`register_experiment_commands`.  Bad input raises
 :class:`~telesurg.errors.ConfigError` / ``DataError``: one ``error: …`` line and exit status 2.
@@ -177,6 +177,14 @@ def _ablation_parts() -> tuple[Any, ...]:
             lambda: ablation_config(TransmissionConfig.smoke()))
 
 
+def _adaptive_parts() -> tuple[Any, ...]:
+    from telesurg.experiments import TransmissionConfig, adaptive_config, run_transmission
+    from telesurg.report import adaptive_section
+
+    return (run_transmission, adaptive_section, adaptive_config, lambda: adaptive_config(TransmissionConfig.quick()),
+            lambda: adaptive_config(TransmissionConfig.smoke()))
+
+
 def _fmt(x: Any) -> str:
     if x is None:
         return "–"
@@ -245,6 +253,24 @@ def _print_ablation(summary: dict[str, Any]) -> None:
 _sweep_command("ablation", "telesurg: ablations of PED",
                "What the expert model adds: Experiment 1's force stream with PED's ablations, every loss model.",
                _ablation_parts, _print_ablation)
+def _print_adaptive(summary: dict[str, Any]) -> None:
+    from rich.table import Table
+
+    t = Table("loss model", "mode", *[f"{k} {p}" for k in ("force", "position") for p in ("ekf_gated", "ped")],
+              title="expert RMS (N, mm): as tuned / adaptive, mean over seeds")
+    for c in summary["cells"]:
+        row = [c["loss_model"], c["mode"]]
+        for key in ("force_rms_N", "position_rms_mm"):
+            for p in ("ekf_gated", "ped"):
+                row.append(f"{_fmt(c[key][p]['mean'])} / {_fmt(c[key][f'{p}_adaptive']['mean'])}" if key in c else "–")
+        t.add_row(*row)
+    Console().print(t)
+    _err.print(f"wrote {summary['files']['json']} and {summary['files']['report']}")
+
+
+_sweep_command("adaptive", "telesurg: adaptive receivers",
+               "Receivers that adapt to the loss they observe, against the best fixed tuning per loss model.",
+               _adaptive_parts, _print_adaptive)
 _sweep_command("delay", "telesurg: delay sweep",
                "Beyond the paper: one-way delay {0, 20, 50, 100, 200} ms with jitter at 10% loss.",
                _delay_parts, _print_delay)

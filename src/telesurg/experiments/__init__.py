@@ -12,6 +12,7 @@ from telesurg.experiments import _delay as delay  # noqa: F401 - namespace (a mo
 from telesurg.experiments import _novice_study as assistance  # noqa: F401 - namespace (a module: not in __all__)
 from telesurg.experiments import _transmission as transmission  # noqa: F401 - namespace
 from telesurg.experiments._ablation import ABLATION_LABELS, ablation_config, ablation_rows, ablation_verdicts
+from telesurg.experiments._adaptive import adaptive_config, adaptive_rows
 from telesurg.experiments._cell import Cell
 from telesurg.experiments._closed_loop_check import ClosedLoopCheck, run_closed_loop_position
 from telesurg.experiments._delay import DelayConfig, DelayResult
@@ -41,6 +42,8 @@ __all__ = [
     "ablation_config",
     "ablation_rows",
     "ablation_verdicts",
+    "adaptive_config",
+    "adaptive_rows",
     "AssistanceConfig",
     "AssistanceResult",
     "KruskalWallisResult",

@@ -1,6 +1,6 @@
 """Figures (matplotlib) and the HTML report.  A leaf: nothing below imports it."""
 
-from telesurg.report._ablation_report import ablation_section
+from telesurg.report._ablation_report import ablation_section, adaptive_section
 from telesurg.report._figures import (
     figure_bic,
     figure_gmm,
@@ -31,6 +31,7 @@ __all__ = [
     "Table",
     "assistance_figures",
     "ablation_section",
+    "adaptive_section",
     "assistance_section",
     "delay_figures",
     "delay_section",

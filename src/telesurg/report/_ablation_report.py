@@ -8,7 +8,7 @@ from telesurg.experiments import REFERENCE, TransmissionResult
 from telesurg.experiments._ablation import ablation_rows, ablation_verdicts
 from telesurg.report._html import Section, Table
 
-__all__ = ["ablation_section"]
+__all__ = ["ablation_section", "adaptive_section"]
 
 
 def _ci(d: dict[str, Any] | None) -> str:
@@ -53,3 +53,30 @@ def ablation_section(result: TransmissionResult, out_dir: object = None) -> Sect
                                     "seed, against the gated EKF."))
     return Section("What the expert model adds: ablations of PED's force predictor", paragraphs=paras,
                    tables=tables)
+
+
+def adaptive_section(result: TransmissionResult, out_dir: object = None) -> Section:
+    """The adaptive receivers against the best fixed tuning for each loss model, per stream and operator."""
+    from telesurg.experiments._adaptive import adaptive_rows
+
+    cfg = result.config
+    rows = adaptive_rows(result)
+    worse = [r for r in rows if not r["not_worse"]]
+    paras = [
+        f"{100 * cfg.average_error:g}% error and {100 * cfg.average_loss:g}% loss in every loss model, "
+        f"{result.n_seeds} seeds. Each bank member is tuned on the training streams of one loss model "
+        "(bernoulli, ge20, ge50, ge200); the adaptive receiver renders the member whose loss model's mean gap is "
+        "nearest the gaps it has seen (the running mean of completed gaps, or the current gap's age when longer). "
+        "'Best fixed' is the member tuned for the cell's loss model (for a loss model outside the bank, the "
+        "member with the lowest mean RMS, chosen after the fact: an oracle).",
+        f"The adaptive receiver is worse than the best fixed tuning beyond the paired 95% CI in {len(worse)} of "
+        f"{len(rows)} rows" + (": " + ", ".join(f"{r['operator']} {r['kind']} {r['base']} {r['loss_model']} "
+                                                 f"{r['mode']}" for r in worse) + "." if worse else "."),
+    ]
+    body = [[r["operator"], r["kind"], r["loss_model"], r["mode"], r["base"], _ci(r["as_tuned"]), _ci(r["adaptive"]),
+             f"{r['best_fixed']['name']}{' (oracle)' if r['best_fixed']['oracle'] else ''}", _ci(r["best_fixed"]),
+             _diff(r["diff_vs_best_fixed"])] for r in rows]
+    table = Table(["operator", "stream", "loss model", "mode", "method", "as Experiment 1 tunes it", "adaptive",
+                   "best fixed", "its RMS", "adaptive − fixed"], body,
+                  caption="RMS (mm for position, N for force), mean [95% CI] over seeds; the difference is paired.")
+    return Section("A receiver that adapts to the loss it observes", paragraphs=paras, tables=[table])
