@@ -1,7 +1,7 @@
 """The receivers that adapt to the loss they observe, against the best fixed tuning for each loss model (issue 12).
 
 A :class:`~telesurg.experiments.TransmissionConfig` at the average-case error and loss in every loss model,
-both streams and both operators, whose predictors are the gated EKF and PED as Experiment 1 tunes them, their
+both streams and both operators, whose predictors are Experiment 1's (as it tunes them), the gated EKF's and PED's
 adaptive banks (:class:`~telesurg.predict.GapAdaptivePredictor`) and every bank member alone
 (``<name>@<loss model>``, tuned in that loss model's training channel).  The members are tuned once, on
 training streams only; the bank's choice among them has nothing to tune.
@@ -14,7 +14,7 @@ from typing import Any
 
 import numpy as np
 
-from telesurg.experiments._predictors import ADAPTIVE, ADAPTIVE_LOSS_MODELS
+from telesurg.experiments._predictors import ADAPTIVE, ADAPTIVE_LOSS_MODELS, PREDICTORS
 from telesurg.experiments._stats import mean_ci, paired_difference
 from telesurg.experiments._streams import STREAM_UNITS
 from telesurg.experiments._transmission import TransmissionConfig, TransmissionResult
@@ -34,7 +34,7 @@ def adaptive_config(base: TransmissionConfig | None = None) -> TransmissionConfi
     base = TransmissionConfig() if base is None else base
     novice = tuple(e for e in base.novice_errors if e in (0.0, base.average_error))
     return replace(base, errors=(base.average_error,), losses=(base.average_loss,),
-                   predictors=("ekf_gated", "ped", *ADAPTIVE), novice_errors=novice)
+                   predictors=(*PREDICTORS, *ADAPTIVE), novice_errors=novice)
 
 
 def _best_fixed(scores: np.ndarray, preds: list[str], base: str, loss_model: str) -> tuple[str, bool]:

@@ -67,7 +67,7 @@ GRIDS: dict[str, dict[str, dict[str, Grid]]] = {
             **{f"{name}_damping": _DAMPING["full"] for name in ("ekf_gated", "ekf_gated_bt", "depth_gated")},
             "ped": _PED_FORCE["full"],
             "ped_nodepth": _PED_FORCE["full"],
-            "ped_bank": {"gate_sigma": [3.0, 4.0, 6.0, 10.0], "noise_N": [0.1, 0.3], "n_confirm": [2, 3]},
+            "ped_bank": {"gate_sigma": [3.0, 4.0, 6.0, 10.0]},
         },
     },
     "smoke": {

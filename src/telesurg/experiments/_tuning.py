@@ -44,6 +44,9 @@ __all__ = ["Tuned", "bank_bursts", "bank_owners", "depth_regression", "tune_base
 #: ``kind -> mode -> predictor -> {"params": {...}, "rms": score or None}`` (None: nothing was searched).
 Tuned = dict[str, dict[str, dict[str, dict[str, Any]]]]
 
+#: Draws of a bursty (Gilbert-Elliott) training channel per training stream in the damping stage and the banks.
+BURST_REPEATS = 3
+
 #: Lanes of one batched tuning run (memory against speed; results do not depend on it).
 _MAX_LANES = 2048
 
@@ -170,9 +173,10 @@ def tune_force_bank(pr: Protocol, r: int, ki: int, mi: int, factory: Any, params
         if not grid:
             out[lm] = dict(params)
             continue
-        res = tune(functools.partial(factory, **fixed), truths,
+        reps = 1 if lm == "bernoulli" else BURST_REPEATS
+        res = tune(functools.partial(factory, **fixed), truths * reps,
                    impair_with_handshake(replace(cell, loss_model=lm).channel("force", 0.0, period)), grid,
-                   stream_rng(pr.base_seed, r, 7, ki, mi, c), period_s=period, train_aux=aux)
+                   stream_rng(pr.base_seed, r, 7, ki, mi, c), period_s=period, train_aux=aux * reps)
         out[lm] = {**fixed, **res.params}
     return out
 
@@ -236,9 +240,11 @@ def tune_damping(pr: Protocol, r: int, ki: int, mi: int, name: str, params: dict
     scores: dict[str, dict[tuple[Any, ...], float]] = {}
     for c, lm in enumerate(models):
         channel = replace(cell, loss_model=lm)
-        res = tune(factory, truths, impair_with_handshake(channel.channel(kind, 0.0, period)), full,
+        # a few bursts per stream: several draws of a bursty channel, so one burst's placement does not decide
+        reps = 1 if lm == "bernoulli" else BURST_REPEATS
+        res = tune(factory, truths * reps, impair_with_handshake(channel.channel(kind, 0.0, period)), full,
                    stream_rng(pr.base_seed, r, 6, ki, mi, c), period_s=period, max_lanes=_MAX_LANES,
-                   train_aux=train_aux)
+                   train_aux=None if train_aux is None else train_aux * reps)
         scores[lm] = {tuple(row[k] for k in full): float(row["rms"]) for row in res.table}  # type: ignore[misc]
     average, bursty = scores["bernoulli"], scores[DAMPING_LOSS_MODEL]
     ref_key = tuple(ref[k] for k in full)
