@@ -73,16 +73,28 @@ def test_gross_corruption_is_rejected(expert_model: ExpertModel, held_out_demos:
 
 
 def test_a_false_drop_costs_one_sample(expert_model: ExpertModel, held_out_demos: DemoSet) -> None:
+    """One corrupted axial sample 20 samples before the final breakthrough, on a clean history.  Where
+    breakthroughs land (the deepest layer's box: depth, force before and after all inside it) it is taken
+    for a breakthrough and costs exactly that sample; outside every box it is rejected and costs nothing."""
+    from telesurg.predict._ped_force import _puncture_boxes
+
     f, t, depth = force_stream(held_out_demos[3])
-    p = expert_model.punctures_
-    # a corrupted sample just before the final breakthrough that lands where breakthroughs land
+    boxes = _puncture_boxes(expert_model.punctures_, 3.0, 0.99)
+    deepest = max(boxes, key=lambda b: b.centre[0])
     i = int(np.argmax(f[:-1, 2] - f[1:, 2])) - 20
+    # the chosen sample is where this layer's breakthroughs happen (asserted, so the test always says something)
+    assert deepest.lo[0] <= depth[i, 0] <= deepest.hi[0] and deepest.lo[1] <= f[i - 1, 2] <= deepest.hi[1]
     bad = f.copy()
-    last = p[np.argmax(p[:, 0])]
-    bad[i, 2] = last[2]
+    bad[i, 2] = deepest.centre[2]
     out, acc = feed(PEDForcePredictor(expert_model), bad, t, depth)
-    if acc[i, 2]:  # taken for a breakthrough: the next sample restores the level
-        assert acc[i + 1, 2] and out[i + 1, 2] == f[i + 1, 2]
+    np.testing.assert_array_equal(out[:i], f[:i])
+    assert acc[i, 2] and out[i, 2] == bad[i, 2]  # taken for a breakthrough: rendered at once
+    assert acc[i + 1, 2]  # the next sample restores the level
+    np.testing.assert_array_equal(out[i + 1: i + 15], f[i + 1: i + 15])
+    # below every box's force after: not a breakthrough of any layer, so rejected and predicted
+    bad[i, 2] = min(b.lo[2] for b in boxes) - 1.0
+    out, acc = feed(PEDForcePredictor(expert_model), bad, t, depth)
+    assert not acc[i, 2] and abs(out[i, 2] - f[i, 2]) < 2.0
     np.testing.assert_array_equal(out[i + 1: i + 15], f[i + 1: i + 15])
 
 
