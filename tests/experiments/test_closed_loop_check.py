@@ -78,6 +78,9 @@ def test_generate_insertions_draws_generate_demonstrations_and_the_wall_replays_
         # the slave's wall, along the insertion's own noise-free path, is the insertion's wall
         np.testing.assert_allclose(forces_along(truth.tissue, truth.position_mm, 1e-3), truth.force_N,
                                    rtol=0, atol=1e-9)
+    # the first sample is the resting start, as simulate_insertion records it: no step, no force
+    pressed = forces_along(truths[0].tissue, [[0.0, 0.0, 5.0]] * 2, 1e-3)
+    assert np.all(pressed[0] == 0.0) and pressed[1, 2] > 1.0
 
 
 def test_a_perfect_channel_gives_the_true_path_and_the_true_force(insertions, small_model):
@@ -173,7 +176,9 @@ def test_the_check_reruns_the_replay_and_scores_the_closed_loop_beside_it(tx):
         if name != "ped":  # their rendering does not read the slave's force
             for a, b in (("replay_rms_mm", "closed_loop_rms_mm"), ("replay_force_rms_N", "closed_loop_force_rms_N")):
                 np.testing.assert_array_equal(chk.scores[a][..., j[name]], chk.scores[b][..., j[name]])
-    assert np.all(np.isfinite(chk.scores["closed_loop_rms_mm"][..., j["ped"]]))
+    closed = chk.scores["closed_loop_rms_mm"]
+    assert np.all(np.isfinite(closed[..., j["ped"]]))
+    assert np.any(closed[..., j["ped"]] != closed[..., j[REFERENCE]])  # PED's expert term acted on its own force
     assert chk.seconds["closed_loop_us_per_tick"] > 0
     row = chk.summary()[0]
     assert set(row[f"closed_loop_rms_mm_diff_vs_{REFERENCE}"]) == set(chk.predictors) - {REFERENCE}
