@@ -10,7 +10,13 @@ import numpy as np
 import pytest
 
 from telesurg.errors import ConfigError
-from telesurg.haptics import FLAG_DEPTH_WALL, AssistanceParams, FeedbackMode
+from telesurg.haptics import (
+    FLAG_DEPTH_WALL,
+    FLAG_FORCE_SATURATED,
+    FLAG_PASSIVITY_FORCE,
+    AssistanceParams,
+    FeedbackMode,
+)
 from telesurg.kinematics import DEFAULT_MOTION_SCALE, master_q_from_stylus_pose, rotation_z
 from telesurg.model import ExpertModel
 from telesurg.teleop._closed_loop import _DEFAULT_MOTION_SCALE, TRACE_COLUMNS, ClosedLoop, ClosedLoopConfig, TrialResult
@@ -94,9 +100,22 @@ def test_conditions_differ_only_in_what_is_rendered(trials: dict[str, TrialResul
     # The same wall: the same layers give way at the same loads.
     for a, b in zip(na.punctures, ha.punctures, strict=True):
         assert a.layer == b.layer
-    # ... but the feedback changes what happens afterwards.
-    assert np.any(ha.trace[contact:, 10:13] != 0.0)
-    assert na.penetration_depth_mm != ha.penetration_depth_mm
+
+
+def test_ha_renders_the_slave_force_scaled_one_tick_late(expert_model: ExpertModel,
+                                                         participant: TeleoperatorParams) -> None:
+    """HA is force reflection, ``s_f (-F_s)`` of the state received one tick earlier (the default feedback
+    delay): exactly, at every tick where neither the passivity controller nor the device's saturation
+    changed the force (saturation itself: tests/haptics)."""
+    cfg = ClosedLoopConfig(trace_every=1)
+    r = ClosedLoop(expert_model, cfg).run_trial(participant, "HA", np.random.default_rng(TRIAL_SEED))
+    slave_N, rendered_N = r.trace[:, 4:7], r.trace[:, 10:13]
+    flags = r.column("flags").astype(int)[1:]
+    expected_N = -cfg.scaling.force_scale * slave_N[:-1]
+    free = (flags & (FLAG_PASSIVITY_FORCE | FLAG_FORCE_SATURATED)) == 0
+    touching = np.abs(slave_N[:-1, 2]) > 1.0
+    assert np.sum(free & touching) > 1000  # the claim covers the insertion, not only free air
+    np.testing.assert_array_equal(rendered_N[1:][free], expected_N[free])
 
 
 def test_haptic_feedback_stops_the_plunge_earlier(trials: dict[str, TrialResult]) -> None:
