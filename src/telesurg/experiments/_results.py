@@ -218,7 +218,8 @@ def tuned_summary(tuned: Sequence[Mapping[str, Any]]) -> dict[str, Any]:
     Returns
     -------
     dict
-        ``kind -> mode -> predictor -> {"per_seed", "rms_per_seed", "most_common", "most_common_seeds"}``.
+        ``kind -> mode -> predictor -> {"per_seed", "rms_per_seed", "most_common", "most_common_seeds"}``,
+        plus ``"members_per_seed"`` and ``"members_most_common"`` for an adaptive bank.
     """
     out: dict[str, Any] = {}
     for seed_tuned in tuned:
@@ -229,12 +230,19 @@ def tuned_summary(tuned: Sequence[Mapping[str, Any]]) -> dict[str, Any]:
                         name, {"per_seed": [], "rms_per_seed": []})
                     slot["per_seed"].append(dict(res["params"]))
                     slot["rms_per_seed"].append(res["rms"])
+                    if "members" in res:  # an adaptive bank's members: loss model -> params
+                        slot.setdefault("members_per_seed", []).append(res["members"])
     for modes in out.values():
         for preds in modes.values():
             for slot in preds.values():
                 counts = Counter(json.dumps(p, sort_keys=True) for p in slot["per_seed"])  # list values too
                 best, n = counts.most_common(1)[0]
                 slot["most_common"] = json.loads(best)
+                if "members_per_seed" in slot:
+                    slot["members_most_common"] = {
+                        lm: json.loads(Counter(json.dumps(m[lm], sort_keys=True)
+                                               for m in slot["members_per_seed"]).most_common(1)[0][0])
+                        for lm in slot["members_per_seed"][0]}
                 slot["most_common_seeds"] = n
     return out
 
