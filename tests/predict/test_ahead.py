@@ -109,13 +109,14 @@ def test_no_information_from_after_the_current_tick(method: str, expert_model: E
     imp = _delayed(s.truth, 0.1, rng)
     aux = ahead_aux(s.aux, imp, s.t_s)
     cut = s.n // 2
-    pert_aux = aux.copy()
-    pert_aux[cut + 1 :, 0] -= 7.0  # the depth after the cut
+    depth = s.aux.copy()
+    depth[cut + 1 :] -= 7.0  # the master's depth after the cut
     received = imp.received.copy()
-    received[cut + 1 :] += 25.0  # and everything that arrives after it
+    received[cut + 1 :] += 25.0  # and every force that arrives after it
     pert = replace(imp, received=received)
     a = run_stream(AheadForcePredictor(expert_model, method=method), imp, s.t_s, aux=aux, y0=s.truth[0])
-    b = run_stream(AheadForcePredictor(expert_model, method=method), pert, s.t_s, aux=pert_aux, y0=s.truth[0])
+    b = run_stream(AheadForcePredictor(expert_model, method=method), pert, s.t_s, aux=ahead_aux(depth, pert, s.t_s),
+                   y0=s.truth[0])
     np.testing.assert_array_equal(a[: cut + 1], b[: cut + 1])
     assert np.abs(a[cut + 1 :] - b[cut + 1 :]).max() > 1.0  # the perturbation does reach the later ticks
 
