@@ -121,9 +121,24 @@ def test_tampered_model_is_refused(model_json: Path, tmp_path: Path, capsys, mon
 
 @pytest.mark.slow
 def test_demo_end_to_end(tmp_path: Path, capsys, monkeypatch) -> None:
+    """The real demo at smoke size; Experiment 1 is watched on its way through (the real ``run_transmission``
+    runs), so the reported average case can be checked against that run's raw per-seed scores."""
+    import numpy as np
+
+    import telesurg.experiments as ex
+
+    runs: list[tuple[object, int, object]] = []
+    real = ex.run_transmission
+
+    def watched(cfg, seed, executor=None):
+        res = real(cfg, seed, executor=executor)
+        runs.append((cfg, seed, res))
+        return res
+
+    monkeypatch.setattr(ex, "run_transmission", watched)
     out_dir = tmp_path / "out"
-    code, out, _ = run(["demo", "--out", str(out_dir), "-n", "6", "--experiments", "smoke", "--json"], capsys,
-                       monkeypatch)
+    code, out, _ = run(["demo", "--out", str(out_dir), "-n", "6", "--seed", "5", "--experiments", "smoke", "--json"],
+                       capsys, monkeypatch)
     assert code == 0
     res = json.loads(out)
     report = Path(res["report"])
@@ -134,10 +149,25 @@ def test_demo_end_to_end(tmp_path: Path, capsys, monkeypatch) -> None:
     assert (out_dir / "model.json").exists() and (out_dir / "demonstrations.csv").exists()
     for s in ("force", "torque", "deviation", "velocity"):
         assert res["fit"]["signals"][s]["k"] >= 1
+    # Experiment 1 ran once, at smoke size, on the demo's seed, and the demo reports its average case
+    [(cfg, seed, tres)] = runs
+    assert cfg == ex.TransmissionConfig.smoke() and seed == 5
+    ac = res["average_case"]
+    [(c, _)] = tres.find("expert", error=cfg.average_error, loss=cfg.average_loss, mode=cfg.headline_mode,
+                         loss_model="bernoulli")
+    j_ped = tres.predictors.index("ped")
+    for kind in ("position", "force"):
+        r = tres.raw["expert"][kind].rms[:, c, :]
+        for other in ("ekf", ex.REFERENCE):
+            want = 1.0 - np.mean(r[:, j_ped]) / np.mean(r[:, tres.predictors.index(other)])
+            assert ac[f"{kind}_improvement_vs_{other}"] == pytest.approx(want, rel=1e-12)
 
 
 def test_demo_full_runs_the_paper_size_experiments_on_workers(tmp_path: Path, monkeypatch) -> None:
-    """``--experiments full``: the default (paper-size) configurations, on the requested worker processes."""
+    """``--experiments full``: the default (paper-size) configurations, on the requested worker processes.
+
+    Argument plumbing only (the paper-size run takes hours, so a stand-in stops it at once); the real
+    ``run_transmission`` is exercised end to end by :func:`test_demo_end_to_end`."""
     import telesurg.experiments as ex
     from telesurg.cli import _app
 
