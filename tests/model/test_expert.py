@@ -126,6 +126,8 @@ def test_bic_curve_is_the_criterion_recomputed(small_model: ExpertModel, name: s
         log_l = n * (gm.score((X - loc) / scale) - np.log(scale).sum())
         p = k * D + k * D * (D + 1) // 2 + (k - 1)  # means, full covariances, weights
         curve.append(-2.0 * (n_eff / n) * log_l + p * np.log(n_eff))
+    assert len(s.bic) == m.kmax  # a sweep of 4 cannot stop early (the BIC's patience is 3 rises after the lowest)
+    assert s.n_effective == pytest.approx(n_eff, rel=1e-12)
     np.testing.assert_allclose(s.bic, curve, rtol=1e-7)
     assert s.k == int(np.argmin(curve)) + 1
     mix = s.mixture
