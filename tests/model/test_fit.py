@@ -47,3 +47,16 @@ def test_fit_errors() -> None:
         fit_gmm_bic(np.zeros((20, 3)), ("a", "b"))
     with pytest.raises(DataError, match="at least"):
         fit_gmm_bic(np.zeros((3, 2)), ("a", "b"))
+
+
+def test_patience_stops_the_sweep_at_the_same_minimum() -> None:
+    rng = np.random.default_rng(4)
+    X = np.vstack([rng.normal([5.0 * i, 8.0 * i], 1.0, (300, 2)) for i in range(3)])
+    full = fit_gmm_bic(X, ("f_N", "depth_mm"), kmax=8, random_state=2)
+    early = fit_gmm_bic(X, ("f_N", "depth_mm"), kmax=8, random_state=2, patience=2)
+    assert early.k == full.k == 3
+    # it stopped after two rises past the minimum, and what it tried is the full sweep's start
+    assert early.ks.tolist() == [1, 2, 3, 4, 5]
+    np.testing.assert_array_equal(early.bic, full.bic[:5])
+    with pytest.raises(ConfigError, match="patience"):
+        fit_gmm_bic(X, ("f_N", "depth_mm"), patience=0)
