@@ -212,7 +212,10 @@ class AheadResult:
     seconds: dict[str, float] = field(default_factory=dict)
 
     def summary(self, operator: str = "expert") -> list[dict[str, Any]]:
-        """Per delay: each predictor's mean score with its 95 % CI, and each one's paired difference vs hold."""
+        """Per delay: each predictor's mean score with its 95 % CI, and each one's paired difference vs hold.
+
+        A window score is averaged over the seeds whose stream has a breakthrough (``<score>_n_seeds``).
+        """
         sc = self.scores[operator]
         ref = AHEAD_PREDICTORS.index(AHEAD_REFERENCE)
         rows = []
@@ -220,6 +223,10 @@ class AheadResult:
             row: dict[str, Any] = {"delay_ms": cell.delay_ms, "jitter": cell.jitter, "loss": cell.loss}
             for score in AHEAD_SCORES:
                 a = sc[score][:, c, :]
+                a = a[np.all(np.isfinite(a), axis=1)]  # a window score is NaN on a seed without breakthroughs
+                row[f"{score}_n_seeds"] = int(a.shape[0])
+                if not a.shape[0]:
+                    continue
                 row[f"{score}_N"] = {p: mean_ci(a[:, j]).to_dict() for j, p in enumerate(AHEAD_PREDICTORS)}
                 row[f"{score}_vs_hold_N"] = {p: paired_difference(a[:, j], a[:, ref]).to_dict()
                                              for j, p in enumerate(AHEAD_PREDICTORS) if j != ref}
