@@ -198,7 +198,8 @@ def _textbook_gmr(mixture, given: list[int], out: list[int], x: np.ndarray) -> t
 def test_prediction_is_the_anchor_plus_the_textbook_gmr_step(expert_model: ExpertModel,
                                                              held_out_demos: DemoSet) -> None:
     """Where a field is not accepted, the rendered force is the last accepted sample plus
-    E[f_t - f_s | f_s,z, z_t - z_s, z_s] and ``cov`` is the GMR covariance plus noise_N^2 (1e-12)."""
+    E[f_t - f_s | f_s,z, z_t - z_s, z_s] and ``cov`` is the GMR covariance plus noise_N^2 (to roundoff:
+    10 eps times the input blocks' condition number)."""
     from telesurg.model._transition import FORCE_STEP_GIVEN
 
     s = _force(held_out_demos, 0)
@@ -210,6 +211,10 @@ def test_prediction_is_the_anchor_plus_the_textbook_gmr_step(expert_model: Exper
     pred = PEDForcePredictor(expert_model, noise_N=0.1)
     pred.reset(s.truth[0], float(s.t_s[0]))
     anchor, z_anchor = s.truth[0].copy(), None
+    # two implementations of the same Schur complements differ by roundoff: about the input block's
+    # condition number times the machine epsilon, relative to the values' scale (here 1e-13 to 1e-11)
+    cond = max(np.linalg.cond(c[np.ix_(given, given)]) for c in mixture.covariances)
+    tol = 10.0 * np.finfo(float).eps * cond
     checked = 0
     for i in range(0, 3000):
         z = float(s.aux[i, 0])
@@ -219,9 +224,9 @@ def test_prediction_is_the_anchor_plus_the_textbook_gmr_step(expert_model: Exper
         acc = pred.accepted_fields if y is not None else np.zeros(3, bool)
         if i % 7 == 0 or not acc.all():  # every tick with a prediction, and a sample of the others
             mean, cov = _textbook_gmr(mixture, given, out_idx, np.array([anchor[2], z - z_anchor, z_anchor]))
-            np.testing.assert_allclose(got[~acc], (anchor + mean)[~acc], rtol=1e-12, atol=1e-12)
+            np.testing.assert_allclose(got[~acc], (anchor + mean)[~acc], rtol=tol, atol=tol)
             if not acc.any():
-                np.testing.assert_allclose(pred.cov, cov + 0.01 * np.eye(3), rtol=1e-10, atol=1e-12)
+                np.testing.assert_allclose(pred.cov, cov + 0.01 * np.eye(3), rtol=max(tol, 1e-10), atol=tol)
             checked += int((~acc).sum())
         if acc.any():
             anchor, z_anchor = got.copy(), z
