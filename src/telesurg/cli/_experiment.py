@@ -170,10 +170,16 @@ def _delay_parts() -> tuple[Any, ...]:
 
 
 def _ablation_parts() -> tuple[Any, ...]:
-    from telesurg.experiments import TransmissionConfig, ablation_config, run_transmission
+    from telesurg.experiments import TransmissionConfig, ablation_config, k_spread, run_transmission
     from telesurg.report import ablation_section
 
-    return (run_transmission, ablation_section, ablation_config, lambda: ablation_config(TransmissionConfig.quick()),
+    def section(result: Any, out: Path) -> Any:
+        cfg = result.config  # the expert model's K over as many data and EM seeds as the run has (at most 10)
+        seeds = range(min(10, result.n_seeds))
+        spread = k_spread(data_seeds=seeds, random_states=seeds, n_demos=cfg.n_demos, kmax=cfg.kmax)
+        return ablation_section(result, out, spread=spread)
+
+    return (run_transmission, section, ablation_config, lambda: ablation_config(TransmissionConfig.quick()),
             lambda: ablation_config(TransmissionConfig.smoke()))
 
 

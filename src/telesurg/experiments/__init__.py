@@ -18,6 +18,7 @@ from telesurg.experiments._closed_loop_check import ClosedLoopCheck, run_closed_
 from telesurg.experiments._delay import DelayConfig, DelayResult
 from telesurg.experiments._delay import run as run_delay
 from telesurg.experiments._exec import DaskExecutor, Executor, ProcessExecutor, SerialExecutor, make_executor
+from telesurg.experiments._k_table import KSpread, MixtureK, k_spread
 from telesurg.experiments._novice_study import AssistanceConfig, StudyPlan, plan_study
 from telesurg.experiments._novice_study import run as run_assistance
 from telesurg.experiments._predictors import ABLATIONS, KNOWN, PREDICTORS, REFERENCE
@@ -36,6 +37,9 @@ from telesurg.experiments._transmission import PAPER_AVERAGE_CASE, TransmissionC
 from telesurg.experiments._transmission import run as run_transmission
 
 __all__ = [
+    "KSpread",
+    "MixtureK",
+    "k_spread",
     "ABLATIONS",
     "ABLATION_LABELS",
     "KNOWN",

@@ -4,11 +4,13 @@ from __future__ import annotations
 
 from typing import Any
 
-from telesurg.experiments import REFERENCE, TransmissionResult
+import numpy as np
+
+from telesurg.experiments import REFERENCE, KSpread, TransmissionResult
 from telesurg.experiments._ablation import ablation_rows, ablation_verdicts
 from telesurg.report._html import Section, Table
 
-__all__ = ["ablation_section", "adaptive_section"]
+__all__ = ["ablation_section", "adaptive_section", "k_table"]
 
 
 def _ci(d: dict[str, Any] | None) -> str:
@@ -25,10 +27,28 @@ def _diff(d: dict[str, Any] | None) -> str:
     return f"{d['mean']:+.3f} [{lo:+.3f}, {hi:+.3f}]" if lo is not None else f"{d['mean']:+.3f}"
 
 
-def ablation_section(result: TransmissionResult, out_dir: object = None) -> Section:
+def k_table(spread: KSpread) -> Table:
+    """The K that BIC chose for every mixture of the expert model, over data seeds and EM seeds."""
+    rows = []
+    for name, m in spread.over_data.items():
+        r = spread.over_random_state[name]
+        ne = m.n_effective
+        rows.append([name, " ".join(map(str, m.ks)), f"{m.median:g} [{min(m.ks)}, {max(m.ks)}]",
+                     f"{m.at_kmax}/{len(m.ks)}", " ".join(map(str, r.ks)), int(np.median(m.n_samples)),
+                     f"{np.median(ne):.0f} [{min(ne):.0f}, {max(ne):.0f}]"])
+    return Table(["mixture", f"K over {len(spread.data_seeds)} data seeds", "median [min, max]", "at kmax",
+                  f"K over {len(spread.random_states)} EM seeds", "samples", "effective samples"], rows,
+                 caption=f"kmax {spread.params.get('kmax')}, n_init {spread.params.get('n_init')}; "
+                         f"{spread.n_demos} synthetic demonstrations per data seed, fitted on "
+                         f"{spread.n_demos - 1}; effective samples as the BIC counts them "
+                         "(docs/predictors.md).")
+
+
+def ablation_section(result: TransmissionResult, out_dir: object = None, *, spread: KSpread | None = None) -> Section:
     """Tables of the force RMS of every ablation (overall, near breakthroughs, in gaps) per loss model and mode.
 
-    ``out_dir`` is accepted for the CLI's section signature; the section has no figures.
+    ``out_dir`` is accepted for the CLI's section signature; the section has no figures.  With ``spread``
+    (:func:`~telesurg.experiments.k_spread`), the expert model's K table too.
     """
     cfg = result.config
     paras = [
@@ -51,6 +71,8 @@ def ablation_section(result: TransmissionResult, out_dir: object = None) -> Sect
                              f"±{1e3 * cfg.puncture_window_s:g} ms of breakthroughs (N)", "in gaps (N)"], body,
                             caption=f"{op} trajectories: mean [95% CI] over seeds; the difference is paired, per "
                                     "seed, against the gated EKF."))
+    if spread is not None:
+        tables.append(k_table(spread))
     return Section("What the expert model adds: ablations of PED's force predictor", paragraphs=paras,
                    tables=tables)
 
