@@ -44,8 +44,10 @@ def test_generate_and_fit_commands(tmp_path: Path, capsys, monkeypatch) -> None:
     info = json.loads(out)
     assert info["n_demos"] == 3
     for s in ("force", "torque", "deviation"):
-        assert 1 <= info["signals"][s]["k"] <= 6
-        assert len(info["signals"][s]["bic"]) == 6
+        k, bic = info["signals"][s]["k"], info["signals"][s]["bic"]
+        # the sweep tries K = 1..6 unless it stopped after 3 rises past its lowest BIC (the model's patience)
+        assert 1 <= k <= len(bic) <= 6 and (len(bic) == 6 or len(bic) - k >= 3)
+        assert k == 1 + min(range(len(bic)), key=bic.__getitem__)  # the reported K is the reported curve's argmin
     assert model.exists()
 
 
