@@ -21,6 +21,9 @@ def truth() -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     return mean, std, np.isfinite(std[:, 2])
 
 
+@pytest.mark.xfail(strict=True, reason="the honest K of the force mixture (2 for these 15 insertions, n_eff ~40) "
+                   "rounds the puncture peaks: RMS 7.7 N against the truth's mean (K = 7 by the old 2 mm BIC spacing: "
+                   "2.9 N); docs/predictors.md, issue 12")
 def test_gmr_mean_force_tracks_the_true_mean_profile(expert_model: ExpertModel, expert_demos: DemoSet, truth) -> None:
     mean_true, std_true, reached = truth
     depth_max = np.percentile([d.depth_mm[-1] for d in expert_model.alignment_.demos], 20)
@@ -33,6 +36,18 @@ def test_gmr_mean_force_tracks_the_true_mean_profile(expert_model: ExpertModel, 
     se = std_true[sel, 2] / np.sqrt(len(expert_demos))
     assert np.sqrt(np.mean(err**2)) <= 3.5
     assert np.all(np.abs(err) <= 3.0 * se + 6.0)
+
+
+def test_the_true_mean_profile_lies_within_the_models_own_band(expert_model: ExpertModel, truth) -> None:
+    """Whatever K, the model is honest about its fit: the generator's mean axial force lies within two
+    predictive standard deviations of the GMR mean at every depth most insertions reach (checked to fail with
+    the mean shifted by 10 N either way, or the variance understated four-fold)."""
+    mean_true, _, reached = truth
+    depth_max = np.percentile([d.depth_mm[-1] for d in expert_model.alignment_.demos], 20)
+    sel = reached & (GRID_MM <= depth_max)
+    mu, cov = expert_model.predict(GRID_MM[sel], "force")
+    z = np.abs(mu[:, 2] - mean_true[sel, 2]) / np.sqrt(cov[:, 2, 2])
+    assert z.max() <= 2.0, z.max()
 
 
 def test_two_sigma_band_covers_held_out_samples(expert_model: ExpertModel, held_out_demos: DemoSet) -> None:

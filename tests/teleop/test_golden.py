@@ -48,8 +48,19 @@ EVENTS = ("duration_s", "breakthrough_time_s", "arrest_time_s", "pops_felt", "co
 
 
 @pytest.fixture(scope="module")
-def loop(expert_model: ExpertModel) -> ClosedLoop:
-    return ClosedLoop(expert_model)
+def golden_model() -> ExpertModel:
+    """The model the golden figures were recorded with (the session's fixture model as it was fitted then).
+
+    ``golden/model.json`` is ``ExpertModel().fit(generate_demonstrations(15, default_rng(20130401)))``
+    under the model policy of that time (K by a fixed 2 mm BIC spacing, force 7, force_step 9); the model
+    policy has since changed (``docs/predictors.md``), the stations' arithmetic has not.
+    """
+    return ExpertModel.load(str(Path(__file__).parent / "golden" / "model.json"))
+
+
+@pytest.fixture(scope="module")
+def loop(golden_model: ExpertModel) -> ClosedLoop:
+    return ClosedLoop(golden_model)
 
 
 def _case_id(case: dict[str, Any]) -> str:
@@ -82,9 +93,9 @@ def _compare_study(golden: dict[str, Any], result: Any) -> None:
             assert result.means[group][key] == pytest.approx(means[key], abs=TOL)
 
 
-def test_small_study_matches_the_inline_loop(expert_model: ExpertModel) -> None:
+def test_small_study_matches_the_inline_loop(golden_model: ExpertModel) -> None:
     small = GOLDEN["smoke_study"]
-    result = run_assistance(AssistanceConfig(**small["config"], expert_model=expert_model),
+    result = run_assistance(AssistanceConfig(**small["config"], expert_model=golden_model),
                             executor=ProcessExecutor(2))
     _compare_study(small, result)
 
@@ -93,7 +104,10 @@ def test_small_study_matches_the_inline_loop(expert_model: ExpertModel) -> None:
 def test_standard_study_table1_matches_the_inline_loop() -> None:
     """The standard 15 x 5 study (about two minutes on two cores): Table 1 to the reported precision."""
     golden = GOLDEN["standard_study"]
-    result = run_assistance(AssistanceConfig(), executor=ProcessExecutor(2))
+    # the model the standard study fitted then (``plan_study(AssistanceConfig()).model_seed``'s demonstrations
+    # under that time's model policy), as for the single trials
+    model = ExpertModel.load(str(Path(__file__).parent / "golden" / "study_model.json"))
+    result = run_assistance(AssistanceConfig(expert_model=model), executor=ProcessExecutor(2))
     _compare_study(golden, result)
     for group, means in golden["means"].items():
         for key in METRICS:
