@@ -113,8 +113,10 @@ class AheadForcePredictor(Predictor):
     -----
     ``aux`` at each step is ``[depth_mm, sent_s]`` (:func:`ahead_aux`).  The newest sample by send time
     wins: a sample sent no later than the one held (reordered, duplicated) is ignored, as is one with a
-    non-finite field or a missing ``sent_s`` (the whole sample: its fields share one depth).  A sample
-    sent at the current tick is rendered as-is; an older one is predicted ahead.  ``y0`` at
+    non-finite field (the whole sample: its fields share one depth) or one sent before the depth record
+    begins.  A sample without ``sent_s`` (NaN, or ``aux`` of length 1) is taken as sent now, as every
+    other predictor takes it.  A sample sent at the current tick is rendered as-is; an older one is
+    predicted ahead.  ``y0`` at
     :meth:`reset` is the handshake sample, sent at ``t0_s``.  Without ``aux`` (or a non-finite depth) the
     depth is unknown and the newest sample is held.  ``cov`` is the GMR predictive covariance (eq. 8) of
     the rendered value for ``"expert"`` when predicting ahead, zero when rendering a current sample; the
