@@ -98,18 +98,19 @@ def ablation_verdicts(result: TransmissionResult, operator: str = "expert") -> d
     for other in ("ekf_gated_bt", "depth_gated"):
         if other not in preds or "ped" not in preds:
             continue
-        entries = []
+        entries: list[dict[str, Any]] = []
         for c, cell in enumerate(result.cells(operator)):
             a, b = scores[:, c, preds.index("ped")], scores[:, c, preds.index(other)]
             keep = np.isfinite(a) & np.isfinite(b)
-            d = paired_difference(a[keep], b[keep]).to_dict()
-            lo, hi = d["ci95"]
-            entries.append({"loss_model": cell.loss_model, "mode": cell.mode, "diff_N": d["mean"], "ci95": [lo, hi],
-                            "ped_lower": hi is not None and hi < 0, "ped_higher": lo is not None and lo > 0})
+            pd = paired_difference(a[keep], b[keep])
+            d = pd.to_dict()
+            entries.append({"loss_model": cell.loss_model, "mode": cell.mode, "diff_N": d["mean"],
+                            "ci95": pd.diff.to_dict()["ci95"], "ped_lower": bool(pd.diff.hi < 0.0),
+                            "ped_higher": bool(pd.diff.lo > 0.0)})
         out[f"ped_vs_{other}"] = entries
         n = len(entries)
-        lower = sum(e["ped_lower"] for e in entries)
-        higher = sum(e["ped_higher"] for e in entries)
+        lower = sum(bool(e["ped_lower"]) for e in entries)
+        higher = sum(bool(e["ped_higher"]) for e in entries)
         words.append(f"against {ABLATION_LABELS[other]} PED is lower in {lower} of {n} cells and higher in "
                      f"{higher} (95 % paired CI excluding 0)")
     out["sentence"] = "; ".join(words) + "." if words else ""

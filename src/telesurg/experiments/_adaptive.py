@@ -72,13 +72,14 @@ def adaptive_rows(result: TransmissionResult) -> list[dict[str, Any]]:
                     fixed, oracle = _best_fixed(r, preds, base, cell.loss_model)
                     a, f = r[:, preds.index(f"{base}_adaptive")], r[:, preds.index(fixed)]
                     keep = np.isfinite(a) & np.isfinite(f)
-                    d = paired_difference(a[keep], f[keep]).to_dict()
+                    pd = paired_difference(a[keep], f[keep])
+                    d = pd.to_dict()
                     rows.append({
                         "operator": op, "kind": kind, "unit": u, "loss_model": cell.loss_model, "mode": cell.mode,
                         "base": base, "adaptive": mean_ci(a[keep]).to_dict(),
                         "as_tuned": mean_ci(r[:, preds.index(base)][np.isfinite(r[:, preds.index(base)])]).to_dict(),
                         "best_fixed": {"name": fixed, "oracle": oracle, **mean_ci(f[keep]).to_dict()},
                         "diff_vs_best_fixed": d,
-                        "not_worse": d["ci95"][0] is None or d["ci95"][0] <= 0.0,
+                        "not_worse": not pd.diff.lo > 0.0,  # NaN bounds (one seed): not shown worse
                     })
     return rows

@@ -245,12 +245,15 @@ def tune_damping(pr: Protocol, r: int, ki: int, mi: int, name: str, params: dict
         res = tune(factory, truths * reps, impair_with_handshake(channel.channel(kind, 0.0, period)), full,
                    stream_rng(pr.base_seed, r, 6, ki, mi, c), period_s=period, max_lanes=_MAX_LANES,
                    train_aux=None if train_aux is None else train_aux * reps)
-        scores[lm] = {tuple(row[k] for k in full): float(row["rms"]) for row in res.table}  # type: ignore[misc]
+        scores[lm] = {tuple(row[k] for k in full): float(row["rms"])  # type: ignore[arg-type]
+                      for row in res.table}
     average, bursty = scores["bernoulli"], scores[DAMPING_LOSS_MODEL]
     ref_key = tuple(ref[k] for k in full)
     ok = [p for p in average if average[p] <= (1.0 + DAMPING_TOLERANCE) * average[ref_key]]
     best = min(ok, key=lambda p: bursty[p])  # ref_key is always in ok; min keeps the first of ties
     if bank is not None:  # each member: the best setting in its own loss model
         for lm in ADAPTIVE_LOSS_MODELS:
-            bank[lm] = {**fixed, **dict(zip(full, min(scores[lm], key=lambda p: scores[lm][p]), strict=True))}
+            table = scores[lm]
+            pick: tuple[Any, ...] = min(table, key=lambda p: table[p])  # noqa: B023 - used at once
+            bank[lm] = {**fixed, **dict(zip(full, pick, strict=True))}
     return {**fixed, **dict(zip(full, best, strict=True))}

@@ -101,7 +101,7 @@ class GatedBreakthroughPredictor(GatedKalmanPredictor):
         hdr, lanes = self._checked_state()
         boxes = _puncture_boxes(self.expert.punctures_, margin, cover)
         self._bparams = breakthrough_params(
-            boxes, gate=float(self.gate), noise_N=math.sqrt(lanes[2, kk.L_R]), n_confirm=int(hdr[kk.H_NC]),
+            boxes, gate=math.sqrt(lanes[2, kk.L_G2]), noise_N=math.sqrt(lanes[2, kk.L_R]), n_confirm=int(hdr[kk.H_NC]),
             drop_min_N=drop, revert_window_s=revert, corruption_range_N=corruption_range)
         s = np.zeros(pk.B_SIZE)
         s[pk.B_ALT_FZ + 1] = -math.inf
