@@ -161,16 +161,17 @@ def bank_bursts(period_s: float, loss: float) -> dict[str, float]:
 
 def tune_force_bank(pr: Protocol, r: int, ki: int, mi: int, factory: Any, params: dict[str, Any],
                     truths: list[np.ndarray], aux: list[np.ndarray], cell: Cell, period: float) -> dict[str, Any]:
-    """PED force's bank: the grid ``GRIDS[size]["force"]["ped_bank"]`` searched in each loss model.
+    """PED force's bank: the grid ``GRIDS[size]["force"]["ped_bank"]`` searched in each bursty loss model.
 
-    The other constants keep their average-case values (random streams ``(r, 7, ki, mi, c)``, ``c`` the
+    The Bernoulli member is the average-case tuning itself; in the others the other constants keep their
+    average-case values (random streams ``(r, 7, ki, mi, c)``, ``c`` the
     loss model's index in :data:`~telesurg.experiments._predictors.ADAPTIVE_LOSS_MODELS`).
     """
     grid = GRIDS[pr.tuning]["force"].get("ped_bank", {})
     out = {}
     for c, lm in enumerate(ADAPTIVE_LOSS_MODELS):
         fixed = {k: v for k, v in params.items() if k not in grid}
-        if not grid:
+        if not grid or lm == "bernoulli":  # the average-case tuning is the Bernoulli member, with its full budget
             out[lm] = dict(params)
             continue
         reps = 1 if lm == "bernoulli" else BURST_REPEATS
