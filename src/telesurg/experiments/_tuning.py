@@ -31,7 +31,7 @@ from telesurg.experiments._predictors import (
     uses_aux,
 )
 from telesurg.experiments._protocol import Protocol, stream_rng
-from telesurg.experiments._streams import streams_from_demo
+from telesurg.experiments._streams import STREAM_KINDS, streams_from_demo
 from telesurg.predict import fit_depth_regression, tune
 
 if TYPE_CHECKING:
@@ -82,7 +82,8 @@ def tune_baselines(pr: Protocol, r: int, train: DemoSet, model: ExpertModel) -> 
     train_streams = [streams_from_demo(d) for d in train[: pr.tune_streams]]
     data = {"depth_gated": depth_regression(train)} if "depth_gated" in needed else {}
     out: Tuned = {}
-    for ki, kind in enumerate(pr.streams):
+    for kind in pr.streams:
+        ki = STREAM_KINDS.index(kind)  # the random streams are the kind's whatever else is tuned
         truths = [s[kind].truth for s in train_streams]
         aux = [s[kind].aux for s in train_streams]
         period = train_streams[0][kind].period_s
