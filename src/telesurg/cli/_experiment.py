@@ -152,11 +152,21 @@ def _sweep_command(name: str, title: str, doc: str, parts: Callable[[], tuple[An
 
 
 def _transmission_parts() -> tuple[Any, ...]:
-    from telesurg.experiments import TransmissionConfig, run_transmission
-    from telesurg.report import transmission_section
+    from telesurg.experiments import TransmissionConfig, run_closed_loop_position, run_transmission
+    from telesurg.report import closed_loop_table, transmission_section
+
+    def section(result: Any, out: Path) -> Any:
+        sec = transmission_section(result, out)
+        if "position" in result.raw.get("expert", {}):  # the position claims checked in a closed loop too
+            check = closed_loop_table(run_closed_loop_position(result))
+            if isinstance(check, str):
+                sec.paragraphs.append(check)
+            else:
+                sec.tables.append(check)
+        return sec
 
     cfg = TransmissionConfig
-    return run_transmission, transmission_section, cfg, cfg.quick, cfg.smoke
+    return run_transmission, section, cfg, cfg.quick, cfg.smoke
 
 
 def _delay_parts() -> tuple[Any, ...]:

@@ -1,6 +1,6 @@
 """Figures (matplotlib) and the HTML report.  A leaf: nothing below imports it."""
 
-from telesurg.report._ablation_report import ablation_section, adaptive_section
+from telesurg.report._ablation_report import ablation_section, adaptive_section, closed_loop_table
 from telesurg.report._figures import (
     figure_bic,
     figure_gmm,
@@ -32,6 +32,7 @@ __all__ = [
     "assistance_figures",
     "ablation_section",
     "adaptive_section",
+    "closed_loop_table",
     "assistance_section",
     "delay_figures",
     "delay_section",

@@ -10,7 +10,7 @@ from telesurg.experiments import REFERENCE, KSpread, TransmissionResult
 from telesurg.experiments._ablation import ablation_rows, ablation_verdicts
 from telesurg.report._html import Section, Table
 
-__all__ = ["ablation_section", "adaptive_section", "k_table"]
+__all__ = ["ablation_section", "adaptive_section", "closed_loop_table", "k_table"]
 
 
 def _ci(d: dict[str, Any] | None) -> str:
@@ -102,3 +102,26 @@ def adaptive_section(result: TransmissionResult, out_dir: object = None) -> Sect
                    "best fixed", "its RMS", "adaptive − fixed"], body,
                   caption="RMS (mm for position, N for force), mean [95% CI] over seeds; the difference is paired.")
     return Section("A receiver that adapts to the loss it observes", paragraphs=paras, tables=[table])
+
+
+def closed_loop_table(check: Any) -> Table | str:
+    """The closed-loop check of the position stream beside its replay (a :class:`ClosedLoopCheck`).
+
+    Returns the reason as text when the check was not available (e.g. a user's recording: no tissue to
+    simulate).
+    """
+    if not check.available:
+        return f"Closed-loop check of the position stream: not available ({check.reason})."
+    rows = []
+    for row in check.summary():
+        for p in check.predictors:
+            rows.append([row["loss_model"], row["mode"], f"{100 * row['error']:g}%", p, _ci(row["replay_rms_mm"][p]),
+                         _ci(row["closed_loop_rms_mm"][p]),
+                         _diff(row.get(f"replay_rms_mm_diff_vs_{REFERENCE}", {}).get(p)),
+                         _diff(row.get(f"closed_loop_rms_mm_diff_vs_{REFERENCE}", {}).get(p))])
+    return Table(["loss model", "mode", "error", "predictor", "replay RMS (mm)", "closed-loop RMS (mm)",
+                  f"replay − {REFERENCE}", f"closed loop − {REFERENCE}"], rows,
+                 caption=f"The position stream replayed (the slave's force from the recording) and in a closed "
+                         f"loop (the slave's force from the simulated wall along its reconstructed path), "
+                         f"{check.n_seeds} seeds, same channels and tuned parameters; mean [95% CI], differences "
+                         "paired by seed.")
