@@ -15,7 +15,7 @@ from telesurg.sim import generate_demonstrations
 
 from .conftest import run
 
-METHODS = {"hold", "linear", "ekf", "ekf_ca", "ekf_gated", "ped"}
+METHODS = {"hold", "linear", "ekf", "ekf_ca", "ekf_gated", "ped", "ekf_gated_adaptive", "ped_adaptive"}
 
 
 
