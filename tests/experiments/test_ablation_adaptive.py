@@ -89,7 +89,7 @@ def test_adaptive_in_bernoulli_loss_is_its_bernoulli_member(adaptive) -> None:
         for c, cell in enumerate(adaptive.cells(op)):
             if cell.loss_model != "bernoulli":
                 continue
-            for kind, raw in by_kind.items():
+            for raw in by_kind.values():
                 for base in ("ekf_gated", "ped"):
                     np.testing.assert_array_equal(raw.rms[:, c, preds.index(f"{base}_adaptive")],
                                                   raw.rms[:, c, preds.index(f"{base}@bernoulli")])
