@@ -89,8 +89,11 @@ def test_a_perfect_channel_gives_the_true_path_and_the_true_force(insertions, sm
     s, start, approach, offset = _setup(demo, truth)
     perfect = with_handshake(impair(s.truth, ChannelConfig(period_s=s.period_s), np.random.default_rng(0)), s.truth)
     true_force = truth.force_N[start:]
+    # a gate wide enough for the plunge and PED's defaults: every true sample is accepted (tuned settings may
+    # gate a plunge's first samples away even on a perfect channel)
+    params = {"ekf_gated": {"params": {"q": 1e5, "r": 1e-2, "gate": 10.0, "tau_s": 0.05}}, "ped": {"params": {}}}
     for name in ("ped", "ekf_gated", "hold"):
-        pred = build_predictor(name, "position", _position_params("none"), small_model)
+        pred = build_predictor(name, "position", params, small_model)
         run = closed_loop_position(pred, perfect, s.t_s, truth.tissue, approach_mm=approach, contact_mm=s.aux[:, 0],
                                    feed_aux=name == "ped", tip_offset_mm=offset)
         np.testing.assert_array_equal(run.position_mm, s.truth)

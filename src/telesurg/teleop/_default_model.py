@@ -4,7 +4,7 @@ So the one-command demo (``telesurg teleop``) needs no files: without
 ``--model`` master and slave load the model fitted on the default synthetic
 demonstrations (15 experts, seed 2013, ``kmax`` 10).  It is fitted on first
 use (a few seconds) and written atomically to
-``$XDG_CACHE_HOME/telesurg/default-model-<version>.json`` (``~/.cache`` by
+``$XDG_CACHE_HOME/telesurg/default-model-<version>-<policy>.json`` (``~/.cache`` by
 default); the file carries the model format's SHA-256 checksum and is
 validated on every load, and one that fails validation is rebuilt.
 """
@@ -26,11 +26,20 @@ DEFAULT_SEED = 2013
 
 
 def default_model_path() -> Path:
-    """Where the default model is cached (per telesurg version)."""
-    from telesurg import __version__
+    """Where the default model is cached: per telesurg version and model policy (the model's defaults).
 
+    A change of the fitting defaults (e.g. how K is chosen) gives a new file, so an old cache is never
+    taken for the current policy's model.
+    """
+    import hashlib
+    import json
+
+    from telesurg import __version__
+    from telesurg.model import ExpertModel
+
+    policy = hashlib.sha256(json.dumps(ExpertModel(kmax=10).get_params(), sort_keys=True).encode()).hexdigest()[:8]
     base = Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache")
-    return base / "telesurg" / f"default-model-{__version__}.json"
+    return base / "telesurg" / f"default-model-{__version__}-{policy}.json"
 
 
 def load_default_model():  # noqa: ANN201 - an ExpertModel (imported lazily)

@@ -18,7 +18,8 @@ Master (:class:`MasterSession`): the operator's hand (a simulated
 (or a baseline) and the link fade of :class:`~telesurg.teleop.MasterStation`.
 
 The predictors are :data:`telesurg.experiments.REPLAY_PARAMS`' for bit-flip
-corruption, built by the experiments' own ``build_predictor``.
+corruption (PED's own constants at their defaults), built by the experiments'
+own ``build_predictor``.
 
 Logging (given a :class:`~telesurg.teleop.SessionLog`) is queued in the tick
 (:class:`DeferredLog`), on the process's monotonic clock: every tick the slave
@@ -83,7 +84,9 @@ def live_predictor(kind: str, name: str, model: ExpertModel) -> Predictor:
         raise ConfigError(f"kind must be 'position' or 'force', found {kind!r}")
     if name not in LIVE_PREDICTORS:
         raise ConfigError(f"--predictor: expected one of {', '.join(LIVE_PREDICTORS)}, found {name!r}")
-    params = {n: {"params": p} for n, p in REPLAY_PARAMS[kind]["bitflip"].items()}
+    # PED runs with its documented defaults here: the replay's tuned constants minimise RMS error on
+    # recordings, and rendered a 0.83 N step when a 100 ms loss ended (tests/teleop/test_live.py)
+    params = {n: {"params": p} for n, p in REPLAY_PARAMS[kind]["bitflip"].items() if n != "ped"}
     return build_predictor(name, kind, params, model)
 
 
