@@ -15,7 +15,7 @@ from telesurg.experiments._ablation import ABLATION_LABELS, ablation_config, abl
 from telesurg.experiments._adaptive import adaptive_config, adaptive_rows
 from telesurg.experiments._cell import Cell
 from telesurg.experiments._closed_loop_check import ClosedLoopCheck, run_closed_loop_position
-from telesurg.experiments._delay import DelayConfig, DelayResult
+from telesurg.experiments._delay import DelayConfig, DelayResult, run_ahead
 from telesurg.experiments._delay import run as run_delay
 from telesurg.experiments._exec import DaskExecutor, Executor, ProcessExecutor, SerialExecutor, make_executor
 from telesurg.experiments._k_table import KSpread, MixtureK, k_spread
@@ -81,6 +81,7 @@ __all__ = [
     "replay",
     "replay_cell",
     "run_closed_loop_position",
+    "run_ahead",
     "run_delay",
     "run_transmission",
     "streams_from_demo",
