@@ -7,10 +7,10 @@ import errno
 import os
 import secrets
 import stat
-from collections.abc import Iterator
+from collections.abc import Iterator, Sequence
 from typing import IO, Any
 
-__all__ = ["atomic_open"]
+__all__ = ["atomic_open", "writable_target"]
 
 
 def _create_temp(directory: str, base: str) -> tuple[int, str]:
@@ -25,25 +25,64 @@ def _create_temp(directory: str, base: str) -> tuple[int, str]:
     raise FileExistsError(errno.EEXIST, "could not create a unique temporary file", directory)
 
 
+def writable_target(path: str | os.PathLike[str], inputs: Sequence[str | os.PathLike[str]] = ()) -> str:
+    """The file that writing ``path`` will replace, after refusing what must never be replaced.
+
+    A symlink is followed to the file it names (the link itself stays); the
+    target must be a regular file or not exist yet -- never a directory, a
+    device, a FIFO or a socket (renaming over ``/dev/null`` as root would
+    replace the device node) -- and must not be one of ``inputs`` (``fit X.csv
+    -o X.csv`` would replace the demonstrations with the model).
+
+    Raises
+    ------
+    IsADirectoryError
+        If the target is a directory.
+    OSError
+        If it is another non-regular file, or one of ``inputs`` (``errno.EEXIST``).
+    """
+    file = os.fspath(path)
+    target = os.path.realpath(file) if os.path.islink(file) else file
+    try:
+        st = os.stat(target)
+    except FileNotFoundError:
+        return target
+    if stat.S_ISDIR(st.st_mode):
+        raise IsADirectoryError(errno.EISDIR, "is a directory, expected a file path", file)
+    if not stat.S_ISREG(st.st_mode):
+        raise OSError(errno.EINVAL, "exists and is not a regular file (a device, FIFO or socket): refusing to "
+                                    "replace it", file)
+    for other in inputs:
+        try:
+            if os.path.samefile(target, os.fspath(other)):
+                raise OSError(errno.EEXIST, f"is also an input ({os.fspath(other)}): refusing to overwrite it",
+                              file)
+        except FileNotFoundError:
+            continue
+    return target
+
+
 @contextlib.contextmanager
-def atomic_open(path: str | os.PathLike[str], mode: str = "w", **kwargs: Any) -> Iterator[IO[Any]]:
+def atomic_open(path: str | os.PathLike[str], mode: str = "w", *, inputs: Sequence[str | os.PathLike[str]] = (),
+                **kwargs: Any) -> Iterator[IO[Any]]:
     """Open a temporary file beside ``path``; on success rename it over ``path``.
 
     The data is flushed and fsynced before :func:`os.replace`; an existing
     file's permissions are kept, a new file gets ``0o666`` less the umask.  If
     the body raises (including ``KeyboardInterrupt``) the temporary file is
-    removed and ``path`` is left unchanged.
+    removed and ``path`` is left unchanged.  What may be replaced is checked
+    first (:func:`writable_target`): a symlink is followed to its regular
+    file, a non-regular file and any of ``inputs`` are refused.
 
     Raises
     ------
     IsADirectoryError
         If ``path`` is a directory.
     OSError
-        If the directory does not exist or is not writable.
+        If the directory does not exist or is not writable, or the target is
+        refused (see :func:`writable_target`).
     """
-    file = os.fspath(path)
-    if os.path.isdir(file):
-        raise IsADirectoryError(errno.EISDIR, "is a directory, expected a file path", file)
+    file = writable_target(path, inputs)
     directory = os.path.dirname(os.path.abspath(file))
     fd, tmp = _create_temp(directory, os.path.basename(file))
     try:

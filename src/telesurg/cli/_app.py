@@ -106,9 +106,11 @@ def fit(
     as_json: JsonOpt = False,
 ) -> None:
     """Fit the expert model (GMM per signal, K by BIC) and write it as JSON."""
+    from telesurg._atomic import writable_target
     from telesurg.data import read_csv
     from telesurg.model import ExpertModel
 
+    writable_target(output, inputs=[demos])  # before the fit: never the demonstrations, never a device
     with _status("fitting", as_json) as st:
         st("reading demonstrations")
         ds = read_csv(demos)
