@@ -78,3 +78,15 @@ def test_fit_refuses_to_overwrite_its_demonstrations(tmp_path: Path, monkeypatch
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and err[0].startswith("error:") and "also an input" in err[0]
     assert data.read_bytes() == before
+
+
+def test_user_text_prints_literally(tmp_path: Path, monkeypatch, capsys) -> None:  # noqa: ANN001
+    """File names and values are not read as console markup (issue 15, class 3)."""
+    name = str(tmp_path / "nope[/x].csv")
+    monkeypatch.setattr("sys.argv", ["telesurg", "fit", name, "-o", str(tmp_path / "m.json")])
+    with pytest.raises(SystemExit) as exc:
+        main()
+    assert exc.value.code == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("error: ") and name in err[0]
+    assert not (tmp_path / "m.json").exists()

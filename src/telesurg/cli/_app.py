@@ -15,9 +15,8 @@ from typing import Annotated, Any
 
 import numpy as np
 import typer
-from rich.console import Console
 
-from telesurg.cli._common import JsonOpt, emit, err_console
+from telesurg.cli._common import JsonOpt, emit, err_console, out_console
 from telesurg.errors import TelesurgError
 
 app = typer.Typer(
@@ -53,9 +52,9 @@ def main() -> None:
         msg = str(exc).replace("\n", " ")
         if isinstance(exc, OSError) and exc.filename:
             msg = f"{exc.filename}: {exc.strerror}"
-        from rich.markup import escape
+        from rich.text import Text
 
-        _err.print(f"[red]error:[/red] {escape(msg)}", highlight=False, soft_wrap=True)
+        _err.print(Text.assemble(("error:", "red"), " ", msg), soft_wrap=True)  # the message literally
         sys.exit(2)
 
 
@@ -167,9 +166,11 @@ def predict(
                 mu, sd = result[key]["mean"][i], result[key]["std"][i]
                 cells.append(", ".join(f"{fmt.format(a)}±{fmt.format(b)}" for a, b in zip(mu, sd, strict=True)))
             t.add_row(f"{v:g}", *cells)
-        Console().print(t)
+        out_console().print(t)
         if outside:
-            _err.print(f"[yellow]warning:[/yellow] {result['warning']}")
+            from rich.text import Text
+
+            _err.print(Text.assemble(("warning:", "yellow"), " ", str(result["warning"])))
 
     emit(result, as_json, human)
 

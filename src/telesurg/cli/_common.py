@@ -10,10 +10,16 @@ from typing import Annotated, Any
 import typer
 from rich.console import Console
 
-__all__ = ["JsonOpt", "emit", "err_console"]
+__all__ = ["JsonOpt", "emit", "err_console", "out_console"]
 
-#: Human-readable messages and progress go to stderr; stdout carries only the JSON object.
-err_console = Console(stderr=True)
+#: Human-readable messages and progress go to stderr; stdout carries only the JSON object.  No markup and no
+#: highlighting: file names, demo ids and values from the data print literally (``nope[/x].csv``).
+err_console = Console(stderr=True, markup=False, highlight=False)
+
+
+def out_console() -> Console:
+    """A console on stdout for the human-readable tables, printing text literally (no markup)."""
+    return Console(markup=False, highlight=False)
 
 JsonOpt = Annotated[bool, typer.Option("--json", help="Print one JSON object on stdout.")]
 

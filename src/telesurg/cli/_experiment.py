@@ -15,9 +15,8 @@ from pathlib import Path
 from typing import Annotated, Any
 
 import typer
-from rich.console import Console
 
-from telesurg.cli._common import JsonOpt, emit, err_console
+from telesurg.cli._common import JsonOpt, emit, err_console, out_console
 from telesurg.errors import ConfigError
 
 __all__ = ["experiment_app", "register_experiment_commands"]
@@ -234,7 +233,7 @@ def _print_transmission(s: dict[str, Any]) -> None:
             else:
                 row += ["–"] * 3
         t.add_row(*row)
-    Console().print(t)
+    out_console().print(t)
     _err.print(f"wrote {s['files']['json']}, {s['files']['report']} and {len(s['files']['figures'])} figures "
                f"({s['seconds'].get('total', 0):.0f} s)")
 
@@ -248,7 +247,7 @@ def _print_delay(summary: dict[str, Any]) -> None:
     for c in summary["cells"]:
         t.add_row(f"{c['delay_ms']:g}", *[_fmt(c.get("force_rms_N", {}).get(p, {}).get("mean")) for p in preds],
                   *[_fmt(c.get("position_rms_mm", {}).get(p, {}).get("mean")) for p in preds])
-    Console().print(t)
+    out_console().print(t)
     _err.print(f"wrote {summary['files']['json']} and {summary['files']['report']}")
 
 
@@ -262,7 +261,7 @@ def _print_ablation(summary: dict[str, Any]) -> None:
     t = Table("loss model", "mode", *preds, title="force RMS (N), mean over seeds")
     for c in summary["cells"]:
         t.add_row(c["loss_model"], c["mode"], *[_fmt(c["force_rms_N"][p]["mean"]) for p in preds])
-    Console().print(t)
+    out_console().print(t)
     _err.print(f"wrote {summary['files']['json']} and {summary['files']['report']}")
 
 
@@ -280,7 +279,7 @@ def _print_adaptive(summary: dict[str, Any]) -> None:
             for p in ("ekf_gated", "ped"):
                 row.append(f"{_fmt(c[key][p]['mean'])} / {_fmt(c[key][f'{p}_adaptive']['mean'])}" if key in c else "–")
         t.add_row(*row)
-    Console().print(t)
+    out_console().print(t)
     _err.print(f"wrote {summary['files']['json']} and {summary['files']['report']}")
 
 
@@ -343,7 +342,7 @@ def _print_assistance(result: Any, summary: dict[str, Any]) -> None:
     t2 = Table("comparison", "PD", "PF", "DV", title="Table 2: exact Kruskal-Wallis p, participant means (paper)")
     for r in result.table2():
         t2.add_row(r["comparison"], *(f"{r[m]:.4f} ({r[m + '_paper']:g})" for m in ("PD", "PF", "DV")))
-    console = Console()
+    console = out_console()
     console.print(t1)
     console.print(t2)
     if result.counterfactual is not None:
@@ -391,7 +390,7 @@ def replay(
         t = Table("method", "position RMS (mm)", "force RMS (N)")
         for p in res["position_rms_mm"]:
             t.add_row(p, _fmt(res["position_rms_mm"][p]), _fmt(res["force_rms_N"][p]))
-        Console().print(t)
+        out_console().print(t)
         r = res["realised"]
         _err.print(f"realised loss {_fmt(r['loss'])}, error {_fmt(r['error'])} over {res['n_demos']} demonstration(s)")
 
