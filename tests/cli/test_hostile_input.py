@@ -1,4 +1,4 @@
-"""The atomic writer never replaces what is not a regular output file: inputs, devices, FIFOs, links."""
+"""Hostile input (issue 15): the atomic writer never replaces what it must not, user text prints literally, JSON never fails."""
 
 from __future__ import annotations
 
@@ -90,3 +90,13 @@ def test_user_text_prints_literally(tmp_path: Path, monkeypatch, capsys) -> None
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and err[0].startswith("error: ") and name in err[0]
     assert not (tmp_path / "m.json").exists()
+
+
+def test_json_output_never_fails_on_a_non_finite_number(tmp_path: Path, monkeypatch, capsys) -> None:  # noqa: ANN001
+    """``predict --depth 1e308 --json``: non-finite results are ``null``, not a traceback (issue 15, class 4)."""
+    import json
+
+    from telesurg.cli._common import emit
+
+    emit({"a": [1.0, float("inf")], "b": {"c": float("nan")}, "d": (2.0,)}, True, lambda: None)
+    assert json.loads(capsys.readouterr().out) == {"a": [1.0, None], "b": {"c": None}, "d": [2.0]}
