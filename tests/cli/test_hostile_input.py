@@ -1,4 +1,4 @@
-"""Hostile input (issue 15): the atomic writer never replaces what it must not, user text prints literally, JSON never fails."""
+"""Hostile input (issue 15): the writer never replaces what it must not; text prints literally; JSON never fails."""
 
 from __future__ import annotations
 
