@@ -25,9 +25,8 @@ ABLATION_LABELS: dict[str, str] = {
     "ped": "(e) PED",
 }
 
-#: The scores of the table: summary key prefix and label.
-_SCORES = (("force_rms_N", "overall"), ("force_puncture_rms_N", "±window of breakthroughs"), ("force_gap_rms_N",
-                                                                                              "in gaps"))
+#: The scores of the table: summary key and the row's key for it.
+_SCORES = (("force_rms_N", "overall"), ("force_puncture_rms_N", "breakthroughs"), ("force_gap_rms_N", "gaps"))
 
 
 def ablation_config(base: TransmissionConfig | None = None) -> TransmissionConfig:
@@ -65,7 +64,7 @@ def ablation_rows(result: TransmissionResult, operator: str = "expert") -> list[
         for p in result.predictors:
             row: dict[str, Any] = {"loss_model": cell["loss_model"], "mode": cell["mode"], "predictor": p,
                                    "label": ABLATION_LABELS.get(p, p)}
-            for (key, _), short in zip(_SCORES, ("overall", "breakthroughs", "gaps"), strict=True):
+            for key, short in _SCORES:
                 if key not in cell:
                     continue
                 row[short] = cell[key][p]
